@@ -30,9 +30,6 @@ FINE_SPEED_M_S = 0.03
 CLOSE_WINDOW_M = (0.012, 0.004, 0.008)
 CLOSE_REST_M_S = 0.01
 CLOSE_YAW_RAD = 0.1
-#: Approach: stay this far above the grasp point until horizontally within HOVER_ALIGN_M.
-HOVER_ABOVE_M = 0.12
-HOVER_ALIGN_M = 0.03
 #: Following: the expert never asks for more than the vehicle's top speed (0.54 m/s).
 CHASE_SPEED_M_S = 0.52
 
@@ -91,20 +88,10 @@ class ExpertPolicy:
                 v_des, close = self.fine_velocity(step, truth)
                 self.closed = close
             else:
-                v_des = self.hover_approach(step)
+                v_des = step.goal_velocity_world_m_s  # the program's approach from above
         elif step.kind == "deliver" and step.release:
             self.closed = False
         return _command(self._body(v_des, yaw_err, truth), self._gripper())
-
-    def hover_approach(self, step: ProgramStep) -> np.ndarray:
-        """Come in above the grasp point, then descend onto it: the hanging jaws must not sweep
-        into the object (a pipe is 40–60 cm long)."""
-        e = step.displacement_ned_m.copy()
-        if np.hypot(e[0], e[1]) > HOVER_ALIGN_M:
-            e[2] -= HOVER_ABOVE_M
-        n = np.linalg.norm(e)
-        speed = min(step.v_max_m_s, n / 2.0)
-        return e * (speed / n) if n > 1e-9 else np.zeros(3)
 
     def _chase(self, v_des: np.ndarray, step: ProgramStep, truth) -> tuple[np.ndarray, float]:
         """Following: at most the top speed, and face the way to go while far off the standoff."""

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from sim.tasks.geometry import quat_from_yaw
-from sim.tasks.program import DROP_ABOVE_BOX_M, TaskProgram
+from sim.tasks.program import DROP_ABOVE_BOX_M, TaskProgram, grasp_approach
 from sim.tasks.schema import (
-    ADVANCE_RULES, GRASP_TARGET_ABOVE_M, BoatPath, SubGoal, goal_velocity, standoff_point,
+    ADVANCE_RULES, GRASP_TARGET_ABOVE_M, HOVER_ABOVE_M, HOVER_ALIGN_M, BoatPath, SubGoal, goal_velocity, standoff_point,
 )
 
 LEVEL = quat_from_yaw(0.0)
@@ -120,3 +120,19 @@ def test_subgoal_validation():
         SubGoal("follow")  # needs a boat
     with pytest.raises(ValueError):
         TaskProgram(())
+
+
+def test_grasp_approach_comes_from_above_until_aligned():
+    obj = np.array([5.0, 0.0, 8.0])
+    p = _prog(SubGoal("grasp", tuple(obj), heading_rad=0.0))
+    target = obj + np.array([0.0, 0.0, -GRASP_TARGET_ABOVE_M])
+    off = np.array([-0.5, 0.2, -0.3])  # gripper behind, beside and above the target
+    step = p.update((0, 0, 7), LEVEL, 0.0, gripper_position_ned_m=target + off)
+    hover = -off + np.array([0.0, 0.0, -HOVER_ABOVE_M])
+    assert step.goal_velocity_world_m_s == pytest.approx(goal_velocity(hover, 0.25))
+    assert step.displacement_ned_m == pytest.approx(-off), "the displacement itself stays the true one"
+    aligned = np.array([0.02, 0.01, -0.3])  # horizontally within 3 cm: straight down onto the target
+    step = p.update((0, 0, 7), LEVEL, 0.1, gripper_position_ned_m=target + aligned)
+    assert np.hypot(*aligned[:2]) < HOVER_ALIGN_M
+    assert step.goal_velocity_world_m_s == pytest.approx(goal_velocity(-aligned, 0.25))
+    assert grasp_approach(-aligned) == pytest.approx(-aligned)

@@ -16,6 +16,8 @@ from .geometry import quat_to_matrix, yaw_from_quat
 from .schema import (
     GRASP_TARGET_ABOVE_M,
     HOLD_CHECK_S,
+    HOVER_ABOVE_M,
+    HOVER_ALIGN_M,
     LIFT_SPEED_M_S,
     REACH_M,
     SubGoal,
@@ -29,6 +31,15 @@ from .schema import (
 GRIPPER_OFFSET_BODY_M = (0.36, 0.0, 0.38)
 #: The drop point lies this far above the box centre.
 DROP_ABOVE_BOX_M = 0.35
+
+
+def grasp_approach(displacement_ned_m: np.ndarray) -> np.ndarray:
+    """Where a grasp's goal velocity points: HOVER_ABOVE_M above the target until the gripper is
+    horizontally within HOVER_ALIGN_M of it, then the target itself."""
+    e = np.array(displacement_ned_m, dtype=np.float64)
+    if np.hypot(e[0], e[1]) > HOVER_ALIGN_M:
+        e[2] -= HOVER_ABOVE_M
+    return e
 
 
 @dataclass(frozen=True)
@@ -157,7 +168,7 @@ class TaskProgram:
             else:
                 target = np.asarray(goal.position_ned_m, dtype=np.float64)
             d = target - ref
-            v_world = goal_velocity(d, rule.v_max_m_s)
+            v_world = goal_velocity(grasp_approach(d) if goal.kind == "grasp" else d, rule.v_max_m_s)
             goal_yaw = goal.heading_rad
             if goal_yaw is None and np.hypot(d[0], d[1]) > 0.5:
                 goal_yaw = float(np.arctan2(d[1], d[0]))
@@ -190,4 +201,4 @@ class TaskProgram:
         )
 
 
-__all__ = ["TaskProgram", "ProgramStep", "GRIPPER_OFFSET_BODY_M", "DROP_ABOVE_BOX_M", "REACH_M"]
+__all__ = ["TaskProgram", "ProgramStep", "grasp_approach", "GRIPPER_OFFSET_BODY_M", "DROP_ABOVE_BOX_M", "REACH_M"]

@@ -41,11 +41,16 @@ REACH_M = 0.10
 GRASP_TARGET_ABOVE_M = 0.012
 #: After closing, the program lifts for this long; the grasp judge checks the hold over it.
 HOLD_CHECK_S = 2.0
-LIFT_SPEED_M_S = 0.10
+LIFT_SPEED_M_S = 0.15
 #: Release the object once the gripper is this close to the drop point above the box.
 DELIVER_REACH_M = 0.15
 #: Goal speed = min(v_max, distance / ARRIVAL_TIME_S): capped far away, slowing when close.
 ARRIVAL_TIME_S = 2.0
+#: Grasp approach (every policy's goal velocity): stay this far above the grasp target until the
+#: gripper is horizontally within HOVER_ALIGN_M of it, then descend — the hanging jaws must not
+#: sweep into the object (a pipe is 40–60 cm long) or arrive beside it at its own height.
+HOVER_ABOVE_M = 0.12
+HOVER_ALIGN_M = 0.03
 
 ADVANCE_RULES: dict[str, AdvanceRule] = {
     "waypoint": AdvanceRule(0.9, None, 0.25),
