@@ -151,11 +151,21 @@ class CruiseCandidates:
 
 @dataclass(frozen=True)
 class PulseConfig:
-    """The pulse set 𝒜^pulse_t of Eq. 4 with the grid of Appendix B.
+    """The pulse set 𝒜^pulse_t of Eq. 4 with the grid of Appendix B, over a station-keeping trim.
 
     magnitudes: m in normalised body-thrust units; durations_s: τ, at most (K − 1) steps so the last
     executed step is a coast; axis_threshold_m: an axis direction enters when |δ_i| exceeds it;
     brake_threshold_m_s: the braking direction −v/‖v‖ enters when ‖v‖ exceeds it.
+
+    trim_steps / trim_max: the trim is the constant translational body thrust (surge, sway, heave)
+    under which the hull stays at rest against the current and its own net buoyancy. The paper's
+    hold issues none; this vehicle's thrusters hold a 7–15 cm/s current only with a steady 0.3–0.6
+    command, more than a ≤ 0.4, ≤ 0.4-s pulse per half second delivers, so without a trim every
+    pulse loses to the drift (measured: the hull slid 2 cm per 2 s away from the object while
+    pulsing into the current at 0.36). Hold, coasts and pulses all sit on the trim; each decision
+    first imagines the trim moved by ± each step on each axis, from the present state brought to
+    rest, and keeps the variant under which the hull stays most at rest (the planner's
+    ``_trim_decision``). With trim_steps = () the set is exactly the paper's.
     """
 
     magnitudes: tuple[float, ...] = (0.12, 0.18, 0.25, 0.32, 0.40)
@@ -164,6 +174,8 @@ class PulseConfig:
     brake_threshold_m_s: float = 0.015
     level_gain: float = 0.5
     level_rate_gain: float = 0.2
+    trim_steps: tuple[float, ...] = (0.05, 0.15)
+    trim_max: float = 0.6
 
     def __post_init__(self) -> None:
         steps = [round(t / DT_S) for t in self.durations_s]
@@ -172,6 +184,9 @@ class PulseConfig:
                              f"(last executed step a coast), got {self.durations_s}")
         if not all(0 < m <= 1 for m in self.magnitudes):
             raise ValueError(f"magnitudes must be in (0, 1], got {self.magnitudes}")
+        if not all(0 < m <= 1 for m in self.trim_steps) or not 0 <= self.trim_max <= 1:
+            raise ValueError(f"trim steps must be in (0, 1] and trim_max in [0, 1], got {self.trim_steps}, "
+                             f"{self.trim_max}")
 
     @property
     def per_direction(self) -> int:
@@ -180,6 +195,11 @@ class PulseConfig:
     @property
     def max_candidates(self) -> int:
         return 1 + 5 * self.per_direction
+
+    @property
+    def n_trims(self) -> int:
+        """Trim variants imagined beside the pulses: the present trim and ± each step on 3 axes."""
+        return 1 + 6 * len(self.trim_steps) if self.trim_steps else 0
 
 
 class PulseCandidates:
@@ -195,8 +215,16 @@ class PulseCandidates:
         steps = np.array([round(t / DT_S) for _, t in pairs])
         self._on = np.arange(H)[None, :] < steps[:, None]  # (20, H): pulse on at step k
         self.out = np.zeros((c.max_candidates, H, COMMAND_DIM), np.float32)
+        self._trim_out = np.zeros((c.n_trims, H, COMMAND_DIM), np.float32)
         self.directions = np.zeros((5, 3))
         self._body = np.zeros((5, c.per_direction, N_BODY))
+        moves = [np.zeros(3)]
+        for i, sign, m in product(range(3), (1.0, -1.0), c.trim_steps):
+            step = np.zeros(3)
+            step[i] = sign * m
+            moves.append(step)
+        self._trim_moves = np.array(moves[: c.n_trims]).reshape(-1, 3)
+        self.trims = np.zeros((c.n_trims, 3))
 
     def select_directions(self, delta_body_m: np.ndarray, velocity_body_m_s: np.ndarray) -> int:
         """Fill ``self.directions`` with δ/‖δ‖, sign(δ_i) b_i (|δ_i| > 4 mm), −v/‖v‖ (‖v‖ > 1.5 cm/s).
@@ -221,21 +249,37 @@ class PulseCandidates:
             d += 1
         return d
 
-    def build(self, delta_body_m: np.ndarray, velocity_body_m_s: np.ndarray, level: np.ndarray,
-              joint_targets: np.ndarray) -> np.ndarray:
-        """The pulse set (1 + 20 D, H, 13) for δ (3,) body, v (3,), levelling (2,), joints (5,).
+    def build_trims(self, trim_body: np.ndarray, level: np.ndarray, joint_targets: np.ndarray) -> np.ndarray:
+        """The trim variants (n_trims, H, 13): the present trim (3,) and ± each step on each axis,
+        held over the horizon with the levelling thrust; their values are left in ``self.trims``."""
+        c = self.config
+        np.clip(np.asarray(trim_body, np.float64) + self._trim_moves, -c.trim_max, c.trim_max, out=self.trims)
+        tb = np.zeros((c.n_trims, N_BODY))
+        tb[:, 0:3] = self.trims
+        tb[:, 3:5] = level
+        out = self._trim_out
+        out[:, :, THRUSTERS] = mix(tb)[:, None, :]
+        out[:, :, JOINT_TARGETS] = joint_targets
+        return out
 
-        Hold and every coast issue only the levelling thrust (App. B).
+    def build(self, delta_body_m: np.ndarray, velocity_body_m_s: np.ndarray, level: np.ndarray,
+              joint_targets: np.ndarray, trim_body: np.ndarray | None = None) -> np.ndarray:
+        """The pulse set (1 + 20 D, H, 13) for δ (3,) body, v (3,), levelling (2,), joints (5,) and
+        trim (3,) (surge, sway, heave; default none).
+
+        Hold and every coast issue the levelling thrust and the trim (App. B plus the trim, see
+        :class:`PulseConfig`); a pulse adds m·u to the trim.
         """
         c = self.config
+        trim = np.zeros(3) if trim_body is None else np.asarray(trim_body, np.float64)
         d = self.select_directions(delta_body_m, velocity_body_m_s)
         n = 1 + d * c.per_direction
         out = self.out[:n]
-        hold = mix(np.array([0.0, 0.0, 0.0, level[0], level[1], 0.0]))
+        base = np.array([trim[0], trim[1], trim[2], level[0], level[1], 0.0])
+        hold = mix(base)
         body = self._body[:d]
-        body[:] = 0.0
-        body[:, :, 0:3] = self.directions[:d, None, :] * self._mags[None, :, None]
-        body[:, :, 3:5] = level
+        body[:] = base
+        body[:, :, 0:3] += self.directions[:d, None, :] * self._mags[None, :, None]
         pulse = mix(body)  # (D, 20, 8)
         out[:, :, THRUSTERS] = hold
         block = out[1:].reshape(d, c.per_direction, H, COMMAND_DIM)[..., THRUSTERS]

@@ -17,6 +17,7 @@ import numpy as np
 from .budgets import DecisionTimings
 from .candidates import CruiseCandidates, CruiseConfig, PulseCandidates, PulseConfig, levelling_command
 from .deadreckon import DeadReckoner
+from .kinematics import track_static_object
 from .layout import (COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, DT_S, FULL, GRIPPER_CLOSED_M, HISTORY, JOINT_TARGETS,
                      THRUSTERS, VEHICLE, H, K, neutral_command)
 from .mixer import mix
@@ -61,10 +62,19 @@ class PlannerConfig:
     #: The closure window shared with the hand-tuned law (App. B): |Δx| < 3 cm, |Δy| < 0.7 cm,
     #: distance < 3.5 cm, object offset from the gripper point in the gripper frame.
     close_window_m: tuple[float, float, float] = (0.03, 0.007, 0.035)
+    #: ...and at rest: the predicted speed at the closing step below this (the law closes at rest).
+    close_rest_m_s: float = 0.01
     alpha_floor: float = 0.25
     blind_speed_max_m_s: float = 0.15
     attitude_limit_rad: float = 0.35
     predicted_speed_limit_m_s: float = 3.0
+    #: The gripper point (TCP) in the body frame with the arm in its ready pose, m: the lever arm
+    #: of the hull's rotation in :func:`kinematics.track_static_object` (the simulator's vehicle:
+    #: tests/test_kinematics.py checks it against the MJCF).
+    gripper_in_body_m: tuple[float, float, float] = (0.364, 0.0, 0.362)
+    #: Within reach, the object's imagined pose comes from the hull's imagined motion (a resting
+    #: object does not move in the world), not from the network's object channels.
+    object_from_kinematics: bool = True
     score: ScoreConfig = field(default_factory=ScoreConfig)
     pulse_score: PulseScoreConfig = field(default_factory=PulseScoreConfig)
     cruise: CruiseConfig = field(default_factory=CruiseConfig)
@@ -143,10 +153,13 @@ class Planner:
         self._hist_veh = np.zeros((HISTORY, S_VEH + COMMAND_DIM), np.float32)
         self._scores = np.zeros(2 * c.cruise.n_candidates, np.float32)
         self._pulse_scores = np.zeros(c.pulse.max_candidates, np.float32)
+        self.trim_body = np.zeros(3)  # the station-keeping trim within reach (candidates.PulseConfig)
+        self._rest = np.zeros(S_FULL, np.float32)
         self._future = np.zeros((H, S_FULL), np.float32)
         self._plan = np.zeros((H, COMMAND_DIM), np.float32)
         self._neutral = neutral_command()
         self._r_bg = c.pulse_score.r_bg
+        self._lever = np.asarray(c.gripper_in_body_m, np.float64)
         self._dvl_plan = np.tile(self._neutral, (H, 1))  # the last plan made with the DVL
         self._dvl_age = H
         self._v_dvl = np.zeros(3)
@@ -190,7 +203,8 @@ class Planner:
         if in_reach:
             timing = self._pulse_decision(command, level)
         else:
-            timing = self._cruise_decision(command, vg, level)
+            self.trim_body[:] = 0.0
+            timing = self._cruise_decision(command, vg, level, holding and known)
         if timing is None:
             return self._reject("rejected_output", "the predictor returned non-finite or out-of-range states",
                                 t0, started, t_est, blind)
@@ -219,7 +233,7 @@ class Planner:
             self._dvl_age = K
         else:
             self._dvl_age += K
-        s = S_FULL if in_reach else S_VEH
+        s = S_FULL if in_reach or (holding and known) else S_VEH
         total = (time.perf_counter() - t0) * 1e3
         return Decision(self._future[:, :s].copy(), plan[:K].copy(), plan.copy(),
                         DecisionTimings(t_est, r1, r2, sc, total), "pulse" if in_reach else "cruise",
@@ -296,31 +310,38 @@ class Planner:
             vg *= c.blind_speed_max_m_s / speed
         return vg
 
-    def _cruise_decision(self, command: np.ndarray, vg: np.ndarray, level: np.ndarray):
-        c, st = self.config, self._state[:S_VEH]
+    def _cruise_decision(self, command: np.ndarray, vg: np.ndarray, level: np.ndarray, holding: bool = False):
+        """Two rounds of 128 (§3.2). While the gripper holds an object the full-state predictor
+        imagines them: the object is within reach and its weight is part of the hull's dynamics,
+        which the vehicle-only predictor cannot see."""
+        c = self.config
+        if holding:
+            net, st, hist, s = self.full, self._state, self._history, S_FULL
+        else:
+            net, st, hist, s = self.vehicle, self._state[:S_VEH], self._hist_veh_from_full(), S_VEH
         n = c.cruise.n_candidates
         self._p_last, self._close_last = float("nan"), False
         t = time.perf_counter()
         a1 = self.cruise.build_round1(command, st[FULL.velocity], vg, level)
-        x1 = self.vehicle.imagine(st, self._hist_veh_from_full(), a1)
+        x1 = net.imagine(st, hist, a1)
         t1 = time.perf_counter()
         if not self._output_ok(x1):
             return None
         J(x1, a1, vg, c.score, out=self._scores[:n])
         best1 = int(np.argmin(self._scores[:n]))
-        self._future[:, :S_VEH] = x1[best1]
+        self._future[:, :s] = x1[best1]
         self._plan[:] = a1[best1]
         elites = np.argpartition(self._scores[:n], c.cruise.n_elite)[: c.cruise.n_elite]
         t2 = time.perf_counter()
         a2 = self.cruise.build_round2(elites)
-        x2 = self.vehicle.imagine(st, self._hist_veh, a2)
+        x2 = net.imagine(st, hist, a2)
         t3 = time.perf_counter()
         if not self._output_ok(x2):
             return None
         J(x2, a2, vg, c.score, out=self._scores[n:])
         best2 = int(np.argmin(self._scores[n:]))
         if self._scores[n + best2] < self._scores[best1]:
-            self._future[:, :S_VEH] = x2[best2]
+            self._future[:, :s] = x2[best2]
             self._plan[:] = a2[best2]
         t4 = time.perf_counter()
         return (t1 - t) * 1e3, (t3 - t2) * 1e3, ((t2 - t1) + (t4 - t3)) * 1e3
@@ -329,8 +350,15 @@ class Planner:
         c, st = self.config, self._state
         t = time.perf_counter()
         delta = pulse_target_body(st[FULL.object_pos], c.pulse_score)
-        a = self.pulses.build(delta, st[FULL.velocity], level, command[JOINT_TARGETS])
+        if c.pulse.n_trims and not self._trim_decision(command, level):
+            return None
+        a = self.pulses.build(delta, st[FULL.velocity], level, command[JOINT_TARGETS], self.trim_body)
         x = self.full.imagine(st, self._history, a)
+        if c.object_from_kinematics and np.isfinite(x).all():
+            fo = FULL
+            track_static_object(st[fo.object_pos], st[fo.object_rot], st[fo.velocity], st[fo.angular_rate],
+                                x[:, :, fo.velocity], x[:, :, fo.angular_rate], self._lever, self._r_bg,
+                                x[:, :, fo.object_pos], x[:, :, fo.object_rot])
         t1 = time.perf_counter()
         if not self._output_ok(x):
             return None
@@ -338,11 +366,28 @@ class Planner:
         best = int(np.argmin(scores))
         self._future[:] = x[best]
         self._plan[:] = a[best]
-        self._gripper(command)
+        self._gripper(command, level)
         t2 = time.perf_counter()
         return (t1 - t) * 1e3, 0.0, (t2 - t1) * 1e3
 
-    def _gripper(self, command: np.ndarray) -> None:
+    def _trim_decision(self, command: np.ndarray, level: np.ndarray) -> bool:
+        """Move the station-keeping trim (candidates.PulseConfig) to the variant under which the hull,
+        started at rest in the present state, is predicted to stay most at rest (mean ‖v̂‖² over the
+        last n_end steps). From rest, so the hull's present glide does not bias the trim toward
+        braking it; the same history keeps the disturbance token. False on a non-finite prediction."""
+        rest = self._rest
+        rest[:] = self._state
+        rest[FULL.velocity] = 0.0
+        rest[FULL.angular_rate] = 0.0
+        trims = self.pulses.build_trims(self.trim_body, level, command[JOINT_TARGETS])
+        x = self.full.imagine(rest, self._history, trims)
+        if not self._output_ok(x):
+            return False
+        v = x[:, -self.config.pulse_score.n_end:, FULL.velocity]
+        self.trim_body[:] = self.pulses.trims[int(np.argmin(np.square(v).sum(axis=2).mean(axis=1)))]
+        return True
+
+    def _gripper(self, command: np.ndarray, level: np.ndarray) -> None:
         """Close when p(hold | ŝ*_{t+k}) ≥ 0.7 for an executed step k; a closed gripper stays closed."""
         g = JOINT_TARGETS.start
         self._p_last, self._close_last = float("nan"), False
@@ -360,9 +405,15 @@ class Planner:
         off = self._future[:K, FULL.object_pos].astype(np.float64)
         wx, wy, wd = self.config.close_window_m
         inside = (np.abs(off[:, 0]) < wx) & (np.abs(off[:, 1]) < wy) & (np.linalg.norm(off, axis=1) < wd)
-        hit = np.flatnonzero((p >= self.config.grasp_p) & inside)
+        rest = np.linalg.norm(self._future[:K, FULL.velocity], axis=1) < self.config.close_rest_m_s
+        hit = np.flatnonzero((p >= self.config.grasp_p) & inside & rest)
         if hit.size:
-            self._plan[hit[0]:, g] = GRIPPER_CLOSED_M
+            k = hit[0]
+            self._plan[k:, g] = GRIPPER_CLOSED_M
+            # After the closing step the hull stops pressing down: the program lifts next.
+            trim = self.trim_body
+            after = mix(np.array([trim[0], trim[1], min(trim[2], 0.0), level[0], level[1], 0.0]))
+            self._plan[k + 1:, THRUSTERS] = after
             self._close_last = True
             self.events["grasp_closures"] += 1
 

@@ -62,6 +62,7 @@ class RuntimePolicy:
         self.filled = 0
         self.has_object = env.layout.has_arm
         self.decisions = []
+        self.goal_key = None
 
     def _full_state(self, obs: dict) -> np.ndarray:
         s = obs["state"]
@@ -83,7 +84,11 @@ class RuntimePolicy:
             self.history[:, layout.FULL.dim:] = self.last_command
         self.filled += 1
         self.state = state
-        if self.plan is None or self.k >= layout.K:
+        # A new goal from the program (next sub-goal, the lift after a closing, the release) makes
+        # the rest of the old plan stale: decide again at once instead of finishing it.
+        goal_key = (step.index, step.lift, step.release)
+        if self.plan is None or self.k >= layout.K or goal_key != self.goal_key:
+            self.goal_key = goal_key
             imu = info["sensors"].imu
             d = self.planner.decide(Observation(
                 state=state, history=self.history, attitude_rad=rpy_from_quat(imu.attitude_wxyz),

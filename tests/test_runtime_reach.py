@@ -1,0 +1,140 @@
+"""Within reach: the object tracked by kinematics along imagined motion, the station-keeping trim,
+closing at rest, and cruising on the full state while an object is held."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from aquawam_edge.kinematics import matrix_to_rotvec, rotvec_to_matrix, track_static_object
+from aquawam_edge.layout import DT_S, FULL, GRIPPER_CLOSED_M, JOINT_TARGETS, H
+from aquawam_edge.planner import Planner, PlannerConfig
+from aquawam_edge.candidates import PulseConfig
+from fakes.runtime_fakes import FakeEstimator, FakeOutcome, ToyPredictor, ToyWorld, play_library, rest_state
+
+LEVER = np.array([0.364, 0.0, 0.362])
+
+
+def _yaw(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_a_resting_object_follows_the_hulls_motion_exactly():
+    """Constant body velocity and yaw rate: the exact rigid-body answer vs the integration."""
+    v, r = np.array([0.03, -0.02, 0.01]), 0.08  # m/s body, rad/s yaw
+    p0 = np.array([0.02, -0.01, 0.015])  # object in the gripper frame (= body axes here)
+    obj_world = LEVER + p0  # the body starts at the origin with zero yaw
+    vel = np.tile(v, (1, H, 1))
+    rate = np.tile([0.0, 0.0, r], (1, H, 1))
+    pos, rot = np.zeros((1, H, 3)), np.zeros((1, H, 3))
+    track_static_object(p0, np.zeros(3), v, np.array([0.0, 0.0, r]), vel, rate, LEVER, np.eye(3), pos, rot)
+    for k in (4, 9, 19):
+        t = (k + 1) * DT_S
+        yaw = r * t
+        # body position: ∫ R(yaw) v dt in closed form for a constant body velocity and yaw rate
+        vx, vy = v[0], v[1]
+        px = (vx * np.sin(yaw) + vy * (np.cos(yaw) - 1.0)) / r
+        py = (vx * (1.0 - np.cos(yaw)) + vy * np.sin(yaw)) / r
+        body = np.array([px, py, v[2] * t])
+        expect = _yaw(yaw).T @ (obj_world - body) - LEVER
+        np.testing.assert_allclose(pos[0, k], expect, atol=2e-4)
+        np.testing.assert_allclose(rot[0, k], [0.0, 0.0, -yaw], atol=1e-9)
+
+
+def test_rotation_vectors_round_trip_including_half_turns():
+    rng = np.random.default_rng(0)
+    axes = rng.normal(size=(200, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([rng.uniform(0, np.pi - 1e-2, 197), [0.0, np.pi - 1e-4, np.pi]])
+    rv = axes * angles[:, None]
+    back = matrix_to_rotvec(rotvec_to_matrix(rv))
+    same = np.isclose(np.linalg.norm(back - rv, axis=1), 0, atol=1e-6) | (angles > np.pi - 1e-3) \
+        & np.isclose(np.abs(np.sum(back * rv, axis=1)), angles ** 2, atol=1e-3)
+    assert same.all()
+    np.testing.assert_allclose(rotvec_to_matrix(back), rotvec_to_matrix(rv), atol=1e-6)
+
+
+def test_the_planners_lever_arm_is_the_simulated_gripper_point():
+    pytest.importorskip("mujoco")
+    from aquawam_edge.layout import neutral_command
+    from sim.env import AquaEnv
+    from sim.scenes import env_config_for, episode_for
+    from sim.tasks.worlds import trial_spec
+
+    spec = trial_spec("pick red shallow", 0)
+    env = AquaEnv(env_config_for(spec))
+    env.reset(seed=0, options={"episode": episode_for(spec)})
+    env.step(neutral_command())
+    veh = env.vehicle
+    tcp, r_tcp = veh.tcp_pose()
+    in_body = veh.rotation().T @ (tcp - veh.position_ned_m())
+    np.testing.assert_allclose(PlannerConfig().gripper_in_body_m, in_body, atol=3e-3)
+    np.testing.assert_allclose(veh.rotation().T @ r_tcp, PlannerConfig().pulse_score.r_bg, atol=1e-3)
+
+
+def _planner(world: ToyWorld, current=None, **cfg) -> Planner:
+    veh, full = ToyPredictor(19), ToyPredictor(35)
+    if current is not None:  # the predictor knows the current, as the disturbance token would
+        veh.current = full.current = world.plant.current = np.asarray(current, float)
+    return Planner(veh, full, play_library(), FakeEstimator(lambda: world.state[FULL.velocity]), FakeOutcome(),
+                   PlannerConfig(**cfg))
+
+
+def _at_target(current_x: float, trims: bool) -> tuple[np.ndarray, Planner]:
+    s = rest_state()
+    s[FULL.object_pos] = (0.0, 0.0, 0.012)  # the gripper on its target point, at rest
+    w = ToyWorld(s)
+    p = _planner(w, (current_x, 0.0, 0.0), grasp_p=1.0, pulse=PulseConfig() if trims else PulseConfig(trim_steps=()))
+    for _ in range(16):
+        w.execute(p.decide(w.observe(object_visible=True)).commands)
+    return w.state[FULL.object_pos] - np.array([0.0, 0.0, 0.012]), p
+
+
+def test_the_trim_holds_station_in_a_current_that_pulses_alone_cannot():
+    # 15 cm/s on the toy needs 0.29 of thrust past the dead band; a ≤ 0.4, ≤ 0.4-s pulse per 0.5 s
+    # gives at most 0.8 × (0.4 − 0.12) = 0.22.
+    e_plain, _ = _at_target(0.15, trims=False)
+    e_trim, p = _at_target(0.15, trims=True)
+    assert abs(e_plain[0]) > 0.03, e_plain
+    assert abs(e_trim[0]) < 0.02 and abs(e_trim[1]) < 0.007, e_trim
+    assert p.trim_body[0] < -0.2, "the trim pushes against the current"
+
+
+def test_with_no_current_the_trim_stays_small():
+    e, p = _at_target(0.0, trims=True)
+    assert np.abs(e).max() < 0.01 and np.abs(p.trim_body).max() <= 0.15
+
+
+def test_the_gripper_does_not_close_while_the_hull_is_predicted_moving():
+    s = rest_state()
+    s[FULL.object_pos] = (0.0, 0.0, 0.012)
+    s[FULL.velocity] = (0.0, 0.015, 0.0)  # inside the window, but sliding sideways at 1.5 cm/s
+    w = ToyWorld(s)
+    p = _planner(w, close_rest_m_s=0.005)
+    d = p.decide(w.observe(object_visible=True))
+    assert d.mode == "pulse" and not d.close_gripper
+    p = _planner(ToyWorld(rest_state()), close_rest_m_s=0.01)
+    w = ToyWorld(np.where(np.arange(FULL.dim) < 0, 0, rest_state()))
+    w.state[FULL.object_pos] = (0.0, 0.0, 0.012)
+    closed = False
+    for _ in range(6):
+        d = p.decide(w.observe(object_visible=True))
+        w.execute(d.commands)
+        closed |= d.close_gripper
+    assert closed, "at rest on the target it does close"
+
+
+def test_holding_an_object_cruises_on_the_full_state_predictor():
+    s = rest_state()
+    s[FULL.object_pos] = (0.0, 0.0, 0.012)
+    w = ToyWorld(s)
+    p = _planner(w)
+    row = w.history()[-1].copy()
+    row[35 + JOINT_TARGETS.start] = GRIPPER_CLOSED_M
+    w.rows.append(row)
+    veh0, full0 = p.vehicle.calls, p.full.calls
+    d = p.decide(w.observe((0.0, 0.0, -0.15), object_visible=True))
+    assert d.mode == "cruise" and d.future.shape == (H, 35)
+    assert (p.vehicle.calls, p.full.calls) == (veh0, full0 + 2)
+    assert (d.plan[:, JOINT_TARGETS.start] == GRIPPER_CLOSED_M).all()
