@@ -17,6 +17,11 @@ from .mixer import mix
 N_BODY = 6
 
 
+def heading_command(yaw_error_rad: float, yaw_rate: float, gain: float, rate_gain: float) -> float:
+    """Body yaw command that turns onto a heading: k ψ_err − k_ω r, clipped to ±1 (0 without a goal)."""
+    return float(np.clip(gain * yaw_error_rad - rate_gain * yaw_rate, -1.0, 1.0))
+
+
 def levelling_command(roll: float, pitch: float, roll_rate: float, pitch_rate: float,
                       gain: float, rate_gain: float) -> np.ndarray:
     """Body roll/pitch command (2,) that levels the hull: −k φ − k_ω p, −k θ − k_ω q, clipped to ±1."""
@@ -29,7 +34,8 @@ class CruiseConfig:
     """The cruise candidate set 𝒜_t (paper §3.2): 128 per round, round 2 around the 16 best.
 
     law_kp, law_kff, law_kyaw: the gain grid of the thrust-allocation law (a third of the set),
-        u_{xyz} = clip(k_ff v_g / v_ref + k_p (v_g − v)), yaw = k_yaw atan2(v_g,y, v_g,x).
+        u_{xyz} = clip(k_ff v_g / v_ref + k_p (v_g − v)), yaw = k_yaw atan2(v_g,y, v_g,x), or
+        k_yaw · (yaw error) when the sub-goal names a heading.
     v_ref_m_s: speed reached at full command (feed-forward scale).
     axis_magnitudes: body-thrust magnitudes of the single-axis moves (± on each of the 6 axes).
     The rest after the law, the repeated present command, one coast and the axis moves are play
@@ -111,14 +117,19 @@ class CruiseCandidates:
         self._noise_step = np.zeros((c.n_candidates, H, THRUSTERS.stop), np.float32)
 
     def build_round1(self, command: np.ndarray, velocity_body_m_s: np.ndarray,
-                     goal_velocity_body_m_s: np.ndarray, level: np.ndarray) -> np.ndarray:
-        """Round 1 (128, H, 13) from the present command (13,), v (3,), v_g (3,), levelling (2,)."""
+                     goal_velocity_body_m_s: np.ndarray, level: np.ndarray,
+                     yaw_error_rad: float | None = None) -> np.ndarray:
+        """Round 1 (128, H, 13) from the present command (13,), v (3,), v_g (3,), levelling (2,) and
+        the heading error to a sub-goal's heading (None: turn toward v_g)."""
         c, out = self.config, self.round1
         vg = np.asarray(goal_velocity_body_m_s, np.float64)
         law = self._law_body
         law[:, 0:3] = np.clip(self._kff * vg / c.v_ref_m_s + self._kp * (vg - velocity_body_m_s), -1.0, 1.0)
         law[:, 3:5] = level
-        heading = np.arctan2(vg[1], vg[0]) if np.hypot(vg[0], vg[1]) > 0.02 else 0.0
+        if yaw_error_rad is not None:
+            heading = float(yaw_error_rad)
+        else:
+            heading = np.arctan2(vg[1], vg[0]) if np.hypot(vg[0], vg[1]) > 0.02 else 0.0
         law[:, 5] = np.clip(self._kyaw * heading, -1.0, 1.0)
         out[: c.n_law, :, THRUSTERS] = mix(law)[:, None, :]
         out[self.s_repeat] = command
@@ -176,6 +187,10 @@ class PulseConfig:
     level_rate_gain: float = 0.2
     trim_steps: tuple[float, ...] = (0.05, 0.15)
     trim_max: float = 0.6
+    #: Heading hold within reach: the jaws stay aligned with the object (yaw error from the task
+    #: program, folded by the object's symmetry); like levelling, attitude keeping, not positioning.
+    heading_gain: float = 0.6
+    heading_rate_gain: float = 0.4
 
     def __post_init__(self) -> None:
         steps = [round(t / DT_S) for t in self.durations_s]
@@ -249,7 +264,8 @@ class PulseCandidates:
             d += 1
         return d
 
-    def build_trims(self, trim_body: np.ndarray, level: np.ndarray, joint_targets: np.ndarray) -> np.ndarray:
+    def build_trims(self, trim_body: np.ndarray, level: np.ndarray, joint_targets: np.ndarray,
+                    yaw: float = 0.0) -> np.ndarray:
         """The trim variants (n_trims, H, 13): the present trim (3,) and ± each step on each axis,
         held over the horizon with the levelling thrust; their values are left in ``self.trims``."""
         c = self.config
@@ -257,25 +273,26 @@ class PulseCandidates:
         tb = np.zeros((c.n_trims, N_BODY))
         tb[:, 0:3] = self.trims
         tb[:, 3:5] = level
+        tb[:, 5] = yaw
         out = self._trim_out
         out[:, :, THRUSTERS] = mix(tb)[:, None, :]
         out[:, :, JOINT_TARGETS] = joint_targets
         return out
 
     def build(self, delta_body_m: np.ndarray, velocity_body_m_s: np.ndarray, level: np.ndarray,
-              joint_targets: np.ndarray, trim_body: np.ndarray | None = None) -> np.ndarray:
-        """The pulse set (1 + 20 D, H, 13) for δ (3,) body, v (3,), levelling (2,), joints (5,) and
-        trim (3,) (surge, sway, heave; default none).
+              joint_targets: np.ndarray, trim_body: np.ndarray | None = None, yaw: float = 0.0) -> np.ndarray:
+        """The pulse set (1 + 20 D, H, 13) for δ (3,) body, v (3,), levelling (2,), joints (5,),
+        trim (3,) (surge, sway, heave; default none) and the heading-hold yaw command.
 
-        Hold and every coast issue the levelling thrust and the trim (App. B plus the trim, see
-        :class:`PulseConfig`); a pulse adds m·u to the trim.
+        Hold and every coast issue the attitude-keeping thrust (levelling and heading) and the
+        trim (App. B plus the trim and heading, see :class:`PulseConfig`); a pulse adds m·u.
         """
         c = self.config
         trim = np.zeros(3) if trim_body is None else np.asarray(trim_body, np.float64)
         d = self.select_directions(delta_body_m, velocity_body_m_s)
         n = 1 + d * c.per_direction
         out = self.out[:n]
-        base = np.array([trim[0], trim[1], trim[2], level[0], level[1], 0.0])
+        base = np.array([trim[0], trim[1], trim[2], level[0], level[1], yaw])
         hold = mix(base)
         body = self._body[:d]
         body[:] = base

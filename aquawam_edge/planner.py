@@ -15,7 +15,8 @@ from typing import Protocol
 import numpy as np
 
 from .budgets import DecisionTimings
-from .candidates import CruiseCandidates, CruiseConfig, PulseCandidates, PulseConfig, levelling_command
+from .candidates import (CruiseCandidates, CruiseConfig, PulseCandidates, PulseConfig, heading_command,
+                         levelling_command)
 from .deadreckon import DeadReckoner
 from .kinematics import track_static_object
 from .layout import (COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, DT_S, FULL, GRIPPER_CLOSED_M, HISTORY, JOINT_TARGETS,
@@ -62,8 +63,10 @@ class PlannerConfig:
     #: The closure window shared with the hand-tuned law (App. B): |Δx| < 3 cm, |Δy| < 0.7 cm,
     #: distance < 3.5 cm, object offset from the gripper point in the gripper frame.
     close_window_m: tuple[float, float, float] = (0.03, 0.007, 0.035)
-    #: ...and at rest: the predicted speed at the closing step below this (the law closes at rest).
+    #: ...and at rest: the predicted speed at the closing step below this (the law closes at rest),
+    #: with the jaws aligned: |heading error| below close_yaw_rad (the law's 0.2 rad) when known.
     close_rest_m_s: float = 0.01
+    close_yaw_rad: float = 0.2
     alpha_floor: float = 0.25
     blind_speed_max_m_s: float = 0.15
     attitude_limit_rad: float = 0.35
@@ -94,7 +97,7 @@ class Observation:
     and altitude NaN allowed when the DVL is lost); history (16, 48): past (state, command) rows, the
     last command is the present one; attitude_rad (3,): roll, pitch, yaw from the IMU;
     goal_velocity_body_m_s (3,): v_g; waypoint_ned_m (3,) or None: when given, v_g points at it from the
-    dead-reckoned pose; dt_s: time since the previous decision."""
+    dead-reckoned pose; dt_s: time since the previous decision; goal_yaw_error_rad: see below."""
 
     state: np.ndarray
     history: np.ndarray
@@ -105,6 +108,9 @@ class Observation:
     goal_changed: bool = False
     waypoint_ned_m: np.ndarray | None = None
     dt_s: float = K * DT_S
+    #: The heading error to the sub-goal's heading (rad, + turns to starboard), None when the
+    #: sub-goal names none: the cruise then turns toward v_g and J's spin term is the paper's.
+    goal_yaw_error_rad: float | None = None
 
 
 @dataclass
@@ -200,11 +206,16 @@ class Planner:
         command = self._history[-1, S_FULL:]
         holding = command[JOINT_TARGETS.start] >= 0.5 * GRIPPER_CLOSED_M  # after a grasp: cruise (transport)
         in_reach = known and not holding and float(np.linalg.norm(state[FULL.object_pos])) < c.reach_radius_m
+        yaw_err = obs.goal_yaw_error_rad
+        if yaw_err is not None and not np.isfinite(yaw_err):
+            return self._reject("rejected_input", "non-finite goal heading error", t0, started, t_est, blind)
         if in_reach:
-            timing = self._pulse_decision(command, level)
+            yaw_cmd = 0.0 if yaw_err is None else heading_command(yaw_err, float(state[5]), c.pulse.heading_gain,
+                                                                  c.pulse.heading_rate_gain)
+            timing = self._pulse_decision(command, level, yaw_cmd, yaw_err)
         else:
             self.trim_body[:] = 0.0
-            timing = self._cruise_decision(command, vg, level, holding and known)
+            timing = self._cruise_decision(command, vg, level, holding and known, yaw_err)
         if timing is None:
             return self._reject("rejected_output", "the predictor returned non-finite or out-of-range states",
                                 t0, started, t_est, blind)
@@ -310,7 +321,8 @@ class Planner:
             vg *= c.blind_speed_max_m_s / speed
         return vg
 
-    def _cruise_decision(self, command: np.ndarray, vg: np.ndarray, level: np.ndarray, holding: bool = False):
+    def _cruise_decision(self, command: np.ndarray, vg: np.ndarray, level: np.ndarray, holding: bool = False,
+                         yaw_error_rad: float | None = None):
         """Two rounds of 128 (§3.2). While the gripper holds an object the full-state predictor
         imagines them: the object is within reach and its weight is part of the hull's dynamics,
         which the vehicle-only predictor cannot see."""
@@ -322,12 +334,13 @@ class Planner:
         n = c.cruise.n_candidates
         self._p_last, self._close_last = float("nan"), False
         t = time.perf_counter()
-        a1 = self.cruise.build_round1(command, st[FULL.velocity], vg, level)
+        r_g = 0.0 if yaw_error_rad is None else c.score.goal_yaw_rate(yaw_error_rad)
+        a1 = self.cruise.build_round1(command, st[FULL.velocity], vg, level, yaw_error_rad)
         x1 = net.imagine(st, hist, a1)
         t1 = time.perf_counter()
         if not self._output_ok(x1):
             return None
-        J(x1, a1, vg, c.score, out=self._scores[:n])
+        J(x1, a1, vg, c.score, out=self._scores[:n], goal_yaw_rate_rad_s=r_g)
         best1 = int(np.argmin(self._scores[:n]))
         self._future[:, :s] = x1[best1]
         self._plan[:] = a1[best1]
@@ -338,7 +351,7 @@ class Planner:
         t3 = time.perf_counter()
         if not self._output_ok(x2):
             return None
-        J(x2, a2, vg, c.score, out=self._scores[n:])
+        J(x2, a2, vg, c.score, out=self._scores[n:], goal_yaw_rate_rad_s=r_g)
         best2 = int(np.argmin(self._scores[n:]))
         if self._scores[n + best2] < self._scores[best1]:
             self._future[:, :s] = x2[best2]
@@ -346,13 +359,14 @@ class Planner:
         t4 = time.perf_counter()
         return (t1 - t) * 1e3, (t3 - t2) * 1e3, ((t2 - t1) + (t4 - t3)) * 1e3
 
-    def _pulse_decision(self, command: np.ndarray, level: np.ndarray):
+    def _pulse_decision(self, command: np.ndarray, level: np.ndarray, yaw_cmd: float = 0.0,
+                        yaw_err: float | None = None):
         c, st = self.config, self._state
         t = time.perf_counter()
         delta = pulse_target_body(st[FULL.object_pos], c.pulse_score)
-        if c.pulse.n_trims and not self._trim_decision(command, level):
+        if c.pulse.n_trims and not self._trim_decision(command, level, yaw_cmd):
             return None
-        a = self.pulses.build(delta, st[FULL.velocity], level, command[JOINT_TARGETS], self.trim_body)
+        a = self.pulses.build(delta, st[FULL.velocity], level, command[JOINT_TARGETS], self.trim_body, yaw_cmd)
         x = self.full.imagine(st, self._history, a)
         if c.object_from_kinematics and np.isfinite(x).all():
             fo = FULL
@@ -366,11 +380,11 @@ class Planner:
         best = int(np.argmin(scores))
         self._future[:] = x[best]
         self._plan[:] = a[best]
-        self._gripper(command, level)
+        self._gripper(command, level, yaw_cmd, yaw_err)
         t2 = time.perf_counter()
         return (t1 - t) * 1e3, 0.0, (t2 - t1) * 1e3
 
-    def _trim_decision(self, command: np.ndarray, level: np.ndarray) -> bool:
+    def _trim_decision(self, command: np.ndarray, level: np.ndarray, yaw_cmd: float = 0.0) -> bool:
         """Move the station-keeping trim (candidates.PulseConfig) to the variant under which the hull,
         started at rest in the present state, is predicted to stay most at rest (mean ‖v̂‖² over the
         last n_end steps). From rest, so the hull's present glide does not bias the trim toward
@@ -379,7 +393,7 @@ class Planner:
         rest[:] = self._state
         rest[FULL.velocity] = 0.0
         rest[FULL.angular_rate] = 0.0
-        trims = self.pulses.build_trims(self.trim_body, level, command[JOINT_TARGETS])
+        trims = self.pulses.build_trims(self.trim_body, level, command[JOINT_TARGETS], yaw_cmd)
         x = self.full.imagine(rest, self._history, trims)
         if not self._output_ok(x):
             return False
@@ -387,7 +401,8 @@ class Planner:
         self.trim_body[:] = self.pulses.trims[int(np.argmin(np.square(v).sum(axis=2).mean(axis=1)))]
         return True
 
-    def _gripper(self, command: np.ndarray, level: np.ndarray) -> None:
+    def _gripper(self, command: np.ndarray, level: np.ndarray, yaw_cmd: float = 0.0,
+                 yaw_err: float | None = None) -> None:
         """Close when p(hold | ŝ*_{t+k}) ≥ 0.7 for an executed step k; a closed gripper stays closed."""
         g = JOINT_TARGETS.start
         self._p_last, self._close_last = float("nan"), False
@@ -406,13 +421,14 @@ class Planner:
         wx, wy, wd = self.config.close_window_m
         inside = (np.abs(off[:, 0]) < wx) & (np.abs(off[:, 1]) < wy) & (np.linalg.norm(off, axis=1) < wd)
         rest = np.linalg.norm(self._future[:K, FULL.velocity], axis=1) < self.config.close_rest_m_s
-        hit = np.flatnonzero((p >= self.config.grasp_p) & inside & rest)
+        aligned = yaw_err is None or abs(yaw_err) < self.config.close_yaw_rad
+        hit = np.flatnonzero((p >= self.config.grasp_p) & inside & rest & aligned)
         if hit.size:
             k = hit[0]
             self._plan[k:, g] = GRIPPER_CLOSED_M
             # After the closing step the hull stops pressing down: the program lifts next.
             trim = self.trim_body
-            after = mix(np.array([trim[0], trim[1], min(trim[2], 0.0), level[0], level[1], 0.0]))
+            after = mix(np.array([trim[0], trim[1], min(trim[2], 0.0), level[0], level[1], yaw_cmd]))
             self._plan[k + 1:, THRUSTERS] = after
             self._close_last = True
             self.events["grasp_closures"] += 1

@@ -25,6 +25,12 @@ class ScoreConfig:
     lambda_s: float = 0.4
     lambda_omega: float = 0.5
     v_max_m_s: float = 0.25
+    #: ω_g = clip(yaw_gain · yaw error, ±yaw_rate_max): how fast a heading goal asks the hull to turn.
+    yaw_gain_per_s: float = 0.5
+    yaw_rate_max_rad_s: float = 0.3
+
+    def goal_yaw_rate(self, yaw_error_rad: float) -> float:
+        return float(np.clip(self.yaw_gain_per_s * yaw_error_rad, -self.yaw_rate_max_rad_s, self.yaw_rate_max_rad_s))
 
     def __post_init__(self) -> None:
         if min(self.lambda_g, self.lambda_u, self.lambda_s, self.lambda_omega) < 0 or self.v_max_m_s <= 0:
@@ -39,11 +45,14 @@ class ScoreConfig:
 
 
 def J(states: np.ndarray, actions: np.ndarray, goal_velocity_body_m_s: np.ndarray,
-      config: ScoreConfig = ScoreConfig(), out: np.ndarray | None = None) -> np.ndarray:
-    """Eq. 3: λ_g Σ_k ‖v̂_{t+k} − v_g‖ + λ_u Σ_k ‖a_{t+k}‖² + λ_s [max_k ‖v̂_{t+k}‖ − v_max]_+ + λ_ω Σ_k ‖ω̂_{t+k}‖.
+      config: ScoreConfig = ScoreConfig(), out: np.ndarray | None = None,
+      goal_yaw_rate_rad_s: float = 0.0) -> np.ndarray:
+    """Eq. 3: λ_g Σ_k ‖v̂_{t+k} − v_g‖ + λ_u Σ_k ‖a_{t+k}‖² + λ_s [max_k ‖v̂_{t+k}‖ − v_max]_+ + λ_ω Σ_k ‖ω̂_{t+k} − ω_g‖.
 
     states: (B, H, S) predicted ŝ_{t+1..t+H} (S = 19 or 35); actions: (B, H, 13) a_{t..t+H-1};
     goal_velocity_body_m_s: v_g (3,) body frame. Returns (B,).
+    goal_yaw_rate_rad_s: ω_g = (0, 0, r_g), the turn toward a sub-goal's heading (an inspection or
+    scan node must be faced within 0.4 / 0.8 rad, App. C); 0 gives the paper's spin penalty.
     ‖a‖² is taken over the thruster channels: joint targets are equal across cruise candidates and
     would only add a constant.
     """
@@ -55,6 +64,8 @@ def J(states: np.ndarray, actions: np.ndarray, goal_velocity_body_m_s: np.ndarra
     goal = np.sqrt(np.einsum("bhi,bhi->bh", d, d)).sum(axis=1)
     thrust = np.einsum("bhi,bhi->b", a, a)
     excess = np.maximum(speed.max(axis=1) - config.v_max_m_s, 0.0)
+    if goal_yaw_rate_rad_s:
+        w = w - np.array([0.0, 0.0, goal_yaw_rate_rad_s], np.float32)
     spin = np.sqrt(np.einsum("bhi,bhi->bh", w, w)).sum(axis=1)
     res = config.lambda_g * goal + config.lambda_u * thrust + config.lambda_s * excess + config.lambda_omega * spin
     if out is None:

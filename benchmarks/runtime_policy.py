@@ -30,6 +30,9 @@ ROOT = Path(__file__).resolve().parents[1]
 #: The bundle the `aquawam` policy flies; AQUAWAM_BUNDLE overrides it.
 DEFAULT_BUNDLE = ROOT / "models" / "aquawam-v1"
 ABLATIONS = ("noplay", "notoken", "amortized")
+#: Sub-goals whose heading the hull must hold (App. C: a node is faced within 0.8 / 0.4 rad, a grasp
+#: aligns the jaws); waypoints and the boat leave the heading to the cruise (it turns toward v_g).
+HEADING_GOALS = ("scan_node", "inspect_node", "grasp")
 #: The truth-fed object pose channel is given only as far as a wrist camera would see the object.
 OBJECT_VISIBLE_M = 2.0
 
@@ -95,7 +98,9 @@ class RuntimePolicy:
                 goal_velocity_body_m_s=np.asarray(step.goal_velocity_body_m_s, np.float64),
                 dvl_valid=bool(obs["dvl_valid"][0]),
                 object_visible=self.has_object and bool(np.all(np.isfinite(state[layout.FULL.object_pos]))),
-                goal_changed=bool(step.advanced)))
+                goal_changed=bool(step.advanced),
+                goal_yaw_error_rad=float(step.yaw_error_rad) if step.kind in HEADING_GOALS and step.goal_yaw_rad is not None
+                else None))
             self.decisions.append(d.timings)
             self.plan, self.k = d.commands, 0
         cmd = np.asarray(self.plan[self.k], np.float64)
