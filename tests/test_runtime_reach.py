@@ -138,3 +138,37 @@ def test_holding_an_object_cruises_on_the_full_state_predictor():
     assert d.mode == "cruise" and d.future.shape == (H, 35)
     assert (p.vehicle.calls, p.full.calls) == (veh0, full0 + 2)
     assert (d.plan[:, JOINT_TARGETS.start] == GRIPPER_CLOSED_M).all()
+
+
+def test_a_heading_goal_turns_the_cruise_and_zero_is_the_papers_spin_term():
+    from aquawam_edge.scores import J, ScoreConfig
+
+    rng = np.random.default_rng(1)
+    x = rng.normal(0, 0.05, (6, H, 19)).astype(np.float32)
+    a = rng.uniform(-0.3, 0.3, (6, H, 13)).astype(np.float32)
+    vg = np.array([0.1, 0.0, 0.0])
+    np.testing.assert_array_equal(J(x, a, vg), J(x, a, vg, goal_yaw_rate_rad_s=0.0))
+    turning, still = x.copy(), x.copy()
+    turning[:, :, 5], still[:, :, 5] = 0.2, 0.0
+    assert (J(turning, a, vg, goal_yaw_rate_rad_s=0.2) < J(still, a, vg, goal_yaw_rate_rad_s=0.2)).all()
+    assert (J(turning, a, vg) > J(still, a, vg)).all()
+    assert ScoreConfig().goal_yaw_rate(3.0) == pytest.approx(0.3) and ScoreConfig().goal_yaw_rate(-0.2) == pytest.approx(-0.1)
+
+
+def test_within_reach_the_pulses_hold_the_heading_and_closing_waits_for_alignment():
+    s = rest_state()
+    s[FULL.object_pos] = (0.0, 0.0, 0.012)  # on the target, at rest, but turned 0.5 rad off the jaws' heading
+    w = ToyWorld(s)
+    p = _planner(w)
+    d = p.decide(w.observe(object_visible=True, goal_yaw_error_rad=0.5))
+    assert d.mode == "pulse" and not d.close_gripper
+    from aquawam_edge.mixer import unmix
+    assert (unmix(d.plan[:, :8])[:, 5] > 0.1).all(), "every step turns toward the heading"
+    d = p.decide(w.observe(object_visible=True, goal_yaw_error_rad=0.05))
+    assert d.close_gripper
+
+
+def test_a_non_finite_heading_error_is_rejected():
+    w = ToyWorld()
+    d = _planner(w).decide(w.observe((0.1, 0.0, 0.0), goal_yaw_error_rad=float("nan")))
+    assert d.mode == "rejected" and "heading" in d.reason
