@@ -21,6 +21,8 @@ GRIPPER_OPEN_M = 0.0
 GRIPPER_CLOSED_M = 0.015
 #: Ready pose of the arm: gripper (open), shoulder, elbow, wrist pitch, base yaw (paper App. C).
 READY_POSE = (0.0, 0.50, 0.50, 0.51, 0.0)
+#: The wrist camera's range: beyond it the object pose channels are not observed (NaN).
+OBJECT_VISIBLE_M = 2.0
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,10 @@
 A decision source (the runtime, or :mod:`firmware_bridge.simple_pilot`) is any callable
 ``source(inp: DecisionInput) -> Plan | None`` (the state now and the 10 Hz history); it runs on
 its own thread, asked every K = 5 ticks (0.5 s), so a planner that stalls never stalls the
-command stream. Timing contract:
+command stream. A source may also have ``observe_tick(state) -> TickNote``, called on the command
+loop every tick (it must be cheap: a task program's bookkeeping, no inference): it sees every
+10 Hz state, and ``TickNote(replan=True)`` asks for a decision at this tick (a new goal), after
+which the K-tick cadence restarts. Timing contract:
 
 - each tick (``period_s``, 10 Hz) sends the next command of the current plan; a plan is taken
   only if it arrives within ``decision_wait_s`` of being asked for, otherwise it is dropped as
@@ -13,7 +16,8 @@ command stream. Timing contract:
 - :class:`~firmware_bridge.failsafe.CompanionFailsafe` decides every tick: no fresh plan for 1 s
   → neutral; a further 1 s → nothing, so ArduSub's own pilot-input failsafe acts; non-neutral
   only when armed in an allowed mode; the companion HEARTBEAT at 2 Hz in every state;
-- failsafe transitions, the source's DEGRADED flag and its events go out as STATUSTEXT.
+- failsafe transitions, the source's DEGRADED flag and its events, and the DVL client's drops and
+  reconnections go out as STATUSTEXT; while the DVL is not connected its velocity is invalid.
 Neutral is thrusters only: the arm's aux outputs hold their last targets (the gripper does not
 open on a failsafe). No sim, MuJoCo or torch here.
 """
@@ -31,12 +35,18 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from aquawam_edge.layout import COMMAND_DIM, HISTORY, JOINT_TARGETS, K, THRUSTERS, VEHICLE, neutral_command
+from firmware_bridge import arm_wire
 from firmware_bridge import telemetry as T
 from firmware_bridge.commands import CommandConfig, CommandEncoder, CommandMode, thruster_passthrough_params
 from firmware_bridge.failsafe import Action, CompanionFailsafe, FailsafeConfig, FailsafeState
 from firmware_bridge.link import Link
 
 _NAN3 = (math.nan,) * 3
+_NAN5 = (math.nan,) * 5
+#: Telemetry a source that flies the arm asks for on top of BridgeConfig's defaults: the joint
+#: encoders and the wrist camera's object pose (firmware_bridge.arm_wire), 10 samples/s each.
+ARM_TELEMETRY_RATES_HZ: tuple[tuple[int, float], ...] = ((arm_wire.JOINT_STREAM_ID, 10.0),
+                                                        (arm_wire.OBJECT_STREAM_ID, 10.0))
 
 
 @dataclass(frozen=True)
@@ -58,6 +68,16 @@ class VehicleState:
     position_ned_m: tuple[float, float, float]  #: ArduSub's LOCAL_POSITION_NED
     velocity_ned_m_s: tuple[float, float, float]
     last_command: np.ndarray = field(repr=False, default_factory=neutral_command)  #: (13,) last sent
+    joint_position: tuple[float, ...] = _NAN5  #: encoders, layout units (NaN: no fresh sample)
+    joint_velocity: tuple[float, ...] = _NAN5
+    object_position_gripper_m: tuple[float, float, float] = _NAN3  #: NaN: no object seen
+    object_rotvec_gripper_rad: tuple[float, float, float] = _NAN3
+
+    def arm_vector(self) -> np.ndarray:
+        """The 16-dim arm and object block (aquawam_edge.layout.FULL order from joint_pos), NaN
+        where unknown."""
+        return np.array(self.joint_position + self.joint_velocity + self.object_position_gripper_m
+                        + self.object_rotvec_gripper_rad, np.float32)
 
     def vehicle_vector(self) -> np.ndarray:
         """The 19-dim vehicle state (aquawam_edge.layout.VEHICLE order), NaN where unknown."""
@@ -79,6 +99,16 @@ class DecisionInput:
 
     state: VehicleState
     history: np.ndarray
+    context: Any = None  #: what the source's observe_tick returned in TickNote.context at this tick
+
+
+@dataclass(frozen=True)
+class TickNote:
+    """A source's ``observe_tick`` answer: ``replan`` asks for a decision at this tick; ``context``
+    is handed back in the DecisionInput of a decision asked at this tick."""
+
+    replan: bool = False
+    context: Any = None
 
 
 @dataclass(frozen=True)
@@ -206,6 +236,8 @@ class Bridge:
         self.encoder = CommandEncoder(config.command)
         self.failsafe = CompanionFailsafe(config.failsafe, clock)
         self.worker = DecisionWorker(source)
+        self._observe_tick: Callable[[VehicleState], TickNote | None] | None = getattr(source, "observe_tick", None)
+        self._until_decision = 0  # ticks until the next scheduled decision
         self._neutral = neutral_command()
         self._last_cmd = self._neutral.copy()
         self._plan: Plan | None = None
@@ -218,10 +250,13 @@ class Bridge:
         self._joints_sent: np.ndarray | None = None
         self._joints_t = -math.inf
         self._events_seen = 0
+        self._dvl_events_seen = 0
         self._degraded = False
         self.late_plans = 0  #: answers that missed decision_wait_s (dropped, never published)
         self.busy_skips = 0  #: decision ticks where the source was still busy
         self.bad_plans = 0  #: plans of the wrong shape
+        self.replans = 0  #: decisions asked out of schedule by the source's observe_tick
+        self.observe_errors = 0  #: observe_tick calls that raised (the tick went on without them)
         self.received = 0  #: MAVLink messages in (good) + rejected frames, for lock-step sync
         self.dvl_readings = 0
         self.log: deque[SentRecord] = deque(maxlen=config.log_len)
@@ -265,7 +300,7 @@ class Bridge:
         rejected0 = self.link.stats.rejected
         self.received += len(self.link.poll(0.0)) + self.link.stats.rejected - rejected0
         if self.dvl is not None and not self.dvl.closed:
-            for r in self.dvl.poll():
+            for r in self.dvl.poll():  # also drives its reconnection; never blocks
                 self.store.put(r)
                 self.dvl_readings += 1
 
@@ -276,6 +311,11 @@ class Bridge:
         depth = s.fresh(T.DepthReading, age)
         pos = s.fresh(T.LocalPositionReading, age)
         dvl = s.fresh(T.DvlVelocityReading, age)
+        if self.dvl is not None and (dvl is None or dvl.t_s < self.dvl.connected_since_s):
+            dvl = None  # not connected, or a reading from before the DVL came back: invalid
+        joints = s.fresh(arm_wire.JointStateReading, age)
+        obj = s.fresh(arm_wire.ObjectPoseReading, age)
+        seen = obj is not None and obj.visible
         hb = s.latest(T.VehicleStatusReading)
         altitude, velocity, valid = math.nan, _NAN3, False
         if dvl is not None:
@@ -298,6 +338,9 @@ class Bridge:
             position_ned_m=pos.position_ned_m if pos else _NAN3,
             velocity_ned_m_s=pos.velocity_ned_m_s if pos else _NAN3,
             last_command=self._last_cmd.copy(),
+            joint_position=joints.position if joints else _NAN5, joint_velocity=joints.velocity if joints else _NAN5,
+            object_position_gripper_m=obj.position_gripper_m if seen else _NAN3,
+            object_rotvec_gripper_rad=obj.rotvec_gripper_rad if seen else _NAN3,
         )
 
     # --- one tick ---------------------------------------------------------------------------------
@@ -311,8 +354,13 @@ class Bridge:
             self.failsafe.vehicle(hb.armed, hb.mode)
         state = self.state()
         self._history.append(np.concatenate([state.vehicle_vector(), self._last_cmd]).astype(np.float32))
-        if self._ticks % self.config.steps_per_plan == 0:
-            self._decide(state)
+        note = self._observe(state)
+        replan = note is not None and note.replan and self._until_decision > 0
+        if self._until_decision <= 0 or replan:
+            self.replans += int(replan)
+            self._decide(state, None if note is None else note.context)
+            self._until_decision = self.config.steps_per_plan
+        self._until_decision -= 1
         self._ticks += 1
         self._offer_step()
         d = self.failsafe.decide()
@@ -340,8 +388,17 @@ class Bridge:
         rows = [rows[0]] * (HISTORY - len(rows)) + rows
         return np.stack(rows).astype(np.float32)
 
-    def _decide(self, state: VehicleState) -> None:
-        seq = self.worker.request(DecisionInput(state, self.history()))
+    def _observe(self, state: VehicleState) -> TickNote | None:
+        if self._observe_tick is None:
+            return None
+        try:
+            return self._observe_tick(state)
+        except Exception:  # noqa: BLE001 — a failing hook never stops the command stream
+            self.observe_errors += 1
+            return None
+
+    def _decide(self, state: VehicleState, context: Any = None) -> None:
+        seq = self.worker.request(DecisionInput(state, self.history(), context))
         if seq is None:
             self.busy_skips += 1
             return
@@ -393,6 +450,11 @@ class Bridge:
                 else mavlink2.MAV_SEVERITY_WARNING
             self._text(f"failsafe {old.value}->{new.value}", sev)
         self._events_seen = len(events)
+        if self.dvl is not None and self.dvl.events_total > self._dvl_events_seen:
+            new = min(self.dvl.events_total - self._dvl_events_seen, len(self.dvl.events))
+            for e in list(self.dvl.events)[-new:]:
+                self._text(e.text, mavlink2.MAV_SEVERITY_INFO if e.up else mavlink2.MAV_SEVERITY_WARNING)
+            self._dvl_events_seen = self.dvl.events_total
 
     def _text(self, text: str, severity: int) -> None:
         self.link.send_statustext(f"AQW {text}", severity)

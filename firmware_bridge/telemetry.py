@@ -1,20 +1,24 @@
 """Telemetry → typed readings in SI units, stamped on the monotonic clock, with staleness.
 
-MAVLink messages (ArduSub) go through :class:`TelemetryStore`; the Water Linked A50's JSON lines
-through :func:`parse_dvl_line` / :class:`DvlClient`. Nothing here raises on bad input: malformed
-values are counted and dropped.
+MAVLink messages (ArduSub, and the arm/object mapping of :mod:`firmware_bridge.arm_wire`) go
+through :class:`TelemetryStore`; the Water Linked A50's JSON lines through :func:`parse_dvl_line` /
+:class:`DvlClient`, which reconnects by itself. Nothing here raises on bad input: malformed values
+are counted and dropped.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import socket
 import time
+from collections import deque
 from dataclasses import dataclass
-from typing import Any, Callable, Union
+from typing import Any, Callable, NamedTuple, Union
 
 from firmware_bridge import ardusub as A
+from firmware_bridge.arm_wire import JointAssembler, JointStateReading, ObjectPoseReading, object_pose_from_message
 
 _G = A.GRAVITY_M_S2
 
@@ -114,6 +118,7 @@ class DvlPositionReading:
 Reading = Union[
     AttitudeReading, ImuReading, DepthReading, AltitudeReading, LocalPositionReading, ServoOutputReading,
     SysStatusReading, VfrHudReading, VehicleStatusReading, DvlVelocityReading, DvlPositionReading,
+    JointStateReading, ObjectPoseReading,
 ]
 
 
@@ -158,6 +163,8 @@ def reading_from_message(msg: Any, t_s: float, vehicle_sysid: int = A.VEHICLE_SY
     elif kind == "VFR_HUD":
         if _finite(msg.groundspeed, msg.climb):
             return VfrHudReading(t_s, math.radians(msg.heading), float(msg.groundspeed), float(msg.climb), int(msg.throttle))
+    elif kind == "LANDING_TARGET":
+        return object_pose_from_message(msg, t_s)
     return None
 
 
@@ -168,10 +175,14 @@ class TelemetryStore:
         self._clock = clock
         self._sysid = vehicle_sysid
         self._latest: dict[type, Reading] = {}
+        self.joints = JointAssembler()  #: the ten NAMED_VALUE_FLOATs of an encoder sample → one reading
         self.rejected = 0  #: messages of a known type with values that did not make a reading
 
     def ingest(self, msg: Any) -> Reading | None:
-        r = reading_from_message(msg, self._clock(), self._sysid)
+        if msg.get_type() == "NAMED_VALUE_FLOAT":
+            r = self.joints.feed(msg, self._clock()) if msg.get_srcSystem() == self._sysid else None
+        else:
+            r = reading_from_message(msg, self._clock(), self._sysid)
         if r is not None:
             self._latest[type(r)] = r
         return r
@@ -238,6 +249,10 @@ class DvlLineReader:
         self._buf = bytearray()
         self.malformed = 0
 
+    def reset(self) -> None:
+        """Forget a partial line (a new connection must not continue the old stream's last line)."""
+        self._buf.clear()
+
     def feed(self, data: bytes) -> list[DvlVelocityReading | DvlPositionReading]:
         """Append ``data``; return the readings of the complete lines in it."""
         self._buf.extend(data)
@@ -265,39 +280,218 @@ class DvlLineReader:
                 out.append(r)
 
 
+class DvlEvent(NamedTuple):
+    """A DVL connection event: ``up`` True for a (re)connection, False for a loss or a failure."""
+
+    t_s: float
+    text: str
+    up: bool
+
+
+@dataclass(frozen=True)
+class DvlReconnect:
+    """How :class:`DvlClient` gets its connection back (times on its clock, s).
+
+    ``first_retry_s``: wait after a drop or a failed attempt, doubled after each failure up to
+    ``max_retry_s`` (bounded backoff; back to ``first_retry_s`` once a new connection delivers
+    data); ``connect_timeout_s``: a non-blocking connect not completed by then is abandoned;
+    ``silence_timeout_s``: connected but no byte for this long means the DVL is gone (an A50
+    power-cycled without closing the socket); an A50 reports at ≥ 4 Hz even without bottom lock.
+    """
+
+    first_retry_s: float = 0.2
+    max_retry_s: float = 2.0
+    connect_timeout_s: float = 1.0
+    silence_timeout_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.first_retry_s <= self.max_retry_s:
+            raise ValueError(f"need 0 < first_retry_s <= max_retry_s, found {self.first_retry_s}, {self.max_retry_s}")
+        if self.connect_timeout_s <= 0 or self.silence_timeout_s <= 0:
+            raise ValueError(f"timeouts must be > 0, found {self.connect_timeout_s}, {self.silence_timeout_s}")
+
+
 class DvlClient:
-    """Reads A50 reports from TCP without blocking."""
+    """Reads A50 reports from TCP without blocking, and reconnects by itself.
+
+    The constructor makes one blocking attempt (at most ``connect_timeout_s``) so a DVL that is up
+    is connected on return; it never raises for an unreachable DVL (only for an address that does
+    not resolve). After that nothing blocks: :meth:`poll` reads what has arrived and, while
+    disconnected, starts a non-blocking connect when the backoff of :class:`DvlReconnect` says so
+    and finishes it on a later call. While not :attr:`connected` there are no readings: the
+    bridge treats the velocity as invalid (the runtime flies on its estimator). Drops,
+    reconnections and failures are counted and logged in :attr:`events` (:class:`DvlEvent`, newest
+    last; texts fit a STATUSTEXT).
+    """
 
     def __init__(
         self, host: str = "127.0.0.1", port: int = A.DVL_TCP_PORT, clock: Callable[[], float] = time.monotonic,
-        connect_timeout_s: float = 2.0,
+        connect_timeout_s: float = 2.0, reconnect: DvlReconnect = DvlReconnect(),
     ) -> None:
+        if isinstance(port, bool) or not isinstance(port, int) or not 0 < port <= 65535:
+            raise ValueError(f"DVL port must be an integer in 1..65535, found {port!r}")
+        try:
+            info = socket.getaddrinfo(host, port, socket.AF_UNSPEC, socket.SOCK_STREAM)[0]
+        except (socket.gaierror, UnicodeError, OverflowError, TypeError) as exc:
+            raise ValueError(f"DVL address {host!r}:{port!r} does not resolve: {exc}") from None
+        self._family, self._addr = info[0], info[4]
+        self.address = (host, int(port))
         self.reader = DvlLineReader(clock)
-        self._sock = socket.create_connection((host, port), timeout=connect_timeout_s)
-        self._sock.setblocking(False)
-        self.closed = False
+        self.config = reconnect
+        self._clock = clock
+        self._sock: socket.socket | None = None
+        self._connecting = False
+        self._attempt_t = self._rx_t = -math.inf
+        self._delay_s = reconnect.first_retry_s
+        self._retry_at = -math.inf
+        self._got_data = False
+        self._outage_failures = 0
+        self.closed = False  #: close() was called; no more reconnects
+        self.connected = False
+        self.connected_since_s = math.inf  #: clock time the current connection was made
+        self.connects = 0  #: connections made (the first one included)
+        self.reconnects = 0  #: connections made after a drop or a failed first attempt
+        self.disconnects = 0
+        self.connect_failures = 0
+        self.attempts: deque[float] = deque(maxlen=64)  #: clock times of the latest connect attempts
+        self.events: deque[DvlEvent] = deque(maxlen=64)
+        self.events_total = 0  #: events ever logged (a reader tracks how many it has seen)
+        self._blocking_first_attempt(connect_timeout_s)
 
     @property
     def malformed(self) -> int:
         return self.reader.malformed
 
-    def poll(self) -> list[DvlVelocityReading | DvlPositionReading]:
-        """Whatever has arrived since the last call (never blocks)."""
-        chunks = []
-        while not self.closed:
+    @property
+    def retry_delay_s(self) -> float:
+        """The wait before the next attempt after a failure (the backoff's current step)."""
+        return self._delay_s
+
+    # --- connection state -------------------------------------------------------------------------
+    def _event(self, text: str, up: bool = False) -> None:
+        self.events.append(DvlEvent(self._clock(), text, up))
+        self.events_total += 1
+
+    def _blocking_first_attempt(self, timeout_s: float) -> None:
+        now = self._attempt_t = self._clock()
+        self.attempts.append(now)
+        try:
+            sock = socket.create_connection(self._addr[:2], timeout=timeout_s)
+        except OSError as exc:
+            self._failed(now, f"DVL unreachable ({_reason(exc)}), retrying")
+            return
+        self._up(sock, now)
+
+    def _up(self, sock: socket.socket, now: float) -> None:
+        sock.setblocking(False)
+        self._sock, self._connecting, self.connected = sock, False, True
+        self.connected_since_s, self._rx_t, self._got_data = now, now, False
+        self.reader.reset()
+        self.connects += 1
+        self._outage_failures = 0
+        if self.connects > 1 or self.connect_failures:
+            self.reconnects += 1
+            self._event(f"DVL reconnected (#{self.reconnects})", up=True)
+
+    def _failed(self, now: float, text: str) -> None:
+        self._close_socket()
+        self.connect_failures += 1
+        self._outage_failures += 1
+        if self._outage_failures == 1:  # one event per outage, not one per retry
+            self._event(text)
+        self._retry_at = self._attempt_t + self._delay_s  # attempts are spaced by the backoff
+        self._delay_s = min(2.0 * self._delay_s, self.config.max_retry_s)
+
+    def _drop(self, now: float, why: str) -> None:
+        self._close_socket()
+        self.disconnects += 1
+        self._outage_failures = 0
+        self._event(f"DVL link lost ({why})")
+        self._retry_at = now + self._delay_s
+
+    def _close_socket(self) -> None:
+        if self._sock is not None:
             try:
-                data = self._sock.recv(65536)
+                self._sock.close()
+            except OSError:
+                pass
+        self._sock, self._connecting, self.connected = None, False, False
+        self.connected_since_s = math.inf
+
+    def _start_connect(self, now: float) -> None:
+        self.attempts.append(now)
+        sock = socket.socket(self._family, socket.SOCK_STREAM)
+        sock.setblocking(False)
+        err = sock.connect_ex(self._addr)
+        self._sock, self._attempt_t = sock, now
+        if err == 0:
+            self._up(sock, now)
+        elif err in (errno.EINPROGRESS, errno.EALREADY, errno.EWOULDBLOCK, errno.EINTR):
+            self._connecting = True
+        else:
+            self._failed(now, f"DVL connect failed ({errno.errorcode.get(err, err)}), retrying")
+
+    def _finish_connect(self, now: float) -> None:
+        sock = self._sock
+        assert sock is not None
+        try:
+            err = sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+        except OSError as exc:
+            err = exc.errno or errno.EIO
+        if err == 0:
+            try:
+                sock.getpeername()  # raises while the handshake is still under way
+            except OSError:
+                if now - self._attempt_t > self.config.connect_timeout_s:
+                    self._failed(now, "DVL connect timed out, retrying")
+                return
+            self._up(sock, now)
+        elif err in (errno.EINPROGRESS, errno.EALREADY):
+            if now - self._attempt_t > self.config.connect_timeout_s:
+                self._failed(now, "DVL connect timed out, retrying")
+        else:
+            self._failed(now, f"DVL connect failed ({errno.errorcode.get(err, err)}), retrying")
+
+    # --- reading ------------------------------------------------------------------------------
+    def poll(self) -> list[DvlVelocityReading | DvlPositionReading]:
+        """Whatever has arrived since the last call; drives the reconnection. Never blocks."""
+        if self.closed:
+            return []
+        now = self._clock()
+        if self._sock is None:
+            if now >= self._retry_at:
+                self._start_connect(now)
+            if not self.connected:
+                return []
+        elif self._connecting:
+            self._finish_connect(now)
+            if not self.connected:
+                return []
+        chunks = []
+        while True:
+            try:
+                data = self._sock.recv(65536)  # type: ignore[union-attr]
             except (BlockingIOError, InterruptedError):
                 break
-            except OSError:
-                self.closed = True
+            except OSError as exc:
+                self._drop(now, _reason(exc))
                 break
             if not data:
-                self.closed = True
+                self._drop(now, "closed by the DVL")
                 break
             chunks.append(data)
+        if chunks:
+            self._rx_t = now
+            if not self._got_data:
+                self._got_data, self._delay_s = True, self.config.first_retry_s
+        elif self.connected and now - self._rx_t > self.config.silence_timeout_s:
+            self._drop(now, f"silent for {now - self._rx_t:.1f} s")
         return self.reader.feed(b"".join(chunks)) if chunks else []
 
     def close(self) -> None:
         self.closed = True
-        self._sock.close()
+        self._close_socket()
+
+
+def _reason(exc: OSError) -> str:
+    return errno.errorcode.get(exc.errno, type(exc).__name__) if exc.errno else type(exc).__name__

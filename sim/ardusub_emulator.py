@@ -2,7 +2,9 @@
 
 Decoded messages in, messages out, over an injected clock. It arms, changes modes, turns pilot
 input into the 8 thruster outputs through ArduSub's scaling and VECTORED_6DOF mixer, drives aux
-outputs, runs ArduSub's failsafes and streams telemetry from a :class:`VehicleTelemetry`.
+outputs, runs ArduSub's failsafes and streams telemetry from a :class:`VehicleTelemetry`; the
+arm's encoders and the wrist camera's object pose go out, when asked for, in the mapping of
+:mod:`firmware_bridge.arm_wire` (streams off by default: ArduSub has none of them).
 Modes other than MANUAL are accepted but flown like MANUAL (no attitude/depth loops here);
 position modes are refused, as ArduSub does without a position estimate.
 """
@@ -20,6 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from aquawam_edge.layout import READY_POSE
 from aquawam_edge.mixer import mix, output_to_pwm
 from firmware_bridge import ardusub as A
+from firmware_bridge import arm_wire
 
 Message = mavlink2.MAVLink_message
 
@@ -47,6 +50,9 @@ class VehicleTelemetry(Protocol):
 
     def velocity_ned_m_s(self) -> np.ndarray:  # (3,)
         ...
+
+    # Optional (a physics side with an arm): joint_state() -> (position (5,), velocity (5,)) and
+    # object_pose_gripper() -> (6,) or None; without them those streams send nothing / "no object".
 
 
 # --- message builders (SI in, MAVLink units out) ---------------------------------------------
@@ -202,6 +208,8 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mavlink2.MAVLINK_MSG_ID_VFR_HUD: 4.0,
     mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 5.0,
 }
+#: Streams this SITL adds for the arm (firmware_bridge.arm_wire), off until SET_MESSAGE_INTERVAL.
+ARM_STREAMS = frozenset({arm_wire.JOINT_STREAM_ID, arm_wire.OBJECT_STREAM_ID})
 
 
 @dataclass
@@ -412,10 +420,10 @@ class ArduSubEmulator:
         if c == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(int(msg.param1), float(msg.param2))
         if c == mavlink2.MAV_CMD_REQUEST_MESSAGE:
-            m = self._stream_message(int(msg.param1))
-            if m is None:
+            ms = self._stream_messages(int(msg.param1))
+            if not ms:
                 return mavlink2.MAV_RESULT_DENIED
-            self._outbox.append(m)
+            self._outbox.extend(ms)
             return mavlink2.MAV_RESULT_ACCEPTED
         if c == mavlink2.MAV_CMD_DO_SET_SERVO:
             n, pwm = int(msg.param1), int(msg.param2)
@@ -448,9 +456,12 @@ class ArduSubEmulator:
         return True
 
     def _set_interval(self, msg_id: int, interval_us: float) -> int:
-        if msg_id not in DEFAULT_RATES_HZ:
+        if msg_id not in DEFAULT_RATES_HZ and msg_id not in ARM_STREAMS:
             return mavlink2.MAV_RESULT_DENIED  # heartbeat stays at 1 Hz; unknown ids have no stream
         if interval_us == 0:
+            if msg_id in ARM_STREAMS:  # default: off
+                self._intervals_s.pop(msg_id, None)
+                return mavlink2.MAV_RESULT_ACCEPTED
             self._intervals_s[msg_id] = 1.0 / DEFAULT_RATES_HZ[msg_id]
         elif interval_us < 0:
             self._intervals_s.pop(msg_id, None)
@@ -475,9 +486,7 @@ class ArduSubEmulator:
             self._next_heartbeat_s = max(self._next_heartbeat_s + self.config.heartbeat_period_s, now)
         for msg_id, interval in self._intervals_s.items():
             if now >= self._due_s.get(msg_id, now):
-                m = self._stream_message(msg_id)
-                if m is not None:
-                    out.append(m)
+                out.extend(self._stream_messages(msg_id))
                 self._due_s[msg_id] = max(self._due_s.get(msg_id, now) + interval, now)
         return out
 
@@ -534,6 +543,18 @@ class ArduSubEmulator:
             state,
             3,
         )
+
+    def _stream_messages(self, msg_id: int) -> list[Message]:
+        """What one due sample of stream ``msg_id`` sends (the joint stream: ten messages)."""
+        if msg_id in ARM_STREAMS:
+            v = self.vehicle
+            if msg_id == arm_wire.JOINT_STREAM_ID:
+                joints = getattr(v, "joint_state", None)
+                return [] if joints is None else arm_wire.joint_state_messages(self.time_boot_ms(), *joints())
+            pose = getattr(v, "object_pose_gripper", None)
+            return [arm_wire.object_pose_message(int((self._clock() - self._boot_s) * 1e6), pose() if pose else None)]
+        m = self._stream_message(msg_id)
+        return [] if m is None else [m]
 
     def _stream_message(self, msg_id: int) -> Message | None:
         t_ms = self.time_boot_ms()

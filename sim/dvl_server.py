@@ -118,7 +118,9 @@ class DvlServer:
     """TCP server that streams A50 reports to every connected client.
 
     Call :meth:`update` from the SITL loop; it accepts clients and sends what is due. A client
-    whose socket fails or falls behind is dropped, never waited for.
+    whose socket fails or falls behind is dropped, never waited for. :meth:`stop` / :meth:`start`
+    are an A50 reboot (connections closed, then refused until it is back on the same port);
+    :meth:`drop_clients` closes the connections but keeps listening.
     """
 
     def __init__(
@@ -134,26 +136,51 @@ class DvlServer:
         if velocity_rate_hz <= 0 or position_rate_hz <= 0:
             raise ValueError(f"rates must be > 0, found {velocity_rate_hz}, {position_rate_hz}")
         self._velocity, self._position, self._clock = velocity, position, clock
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._sock.bind((host, port))
-        self._sock.listen(4)
-        self._sock.setblocking(False)
+        self._sock: socket.socket | None = None
         self._clients: list[socket.socket] = []
+        self._bind = (host, port)
+        self.start()
         self._v_period, self._p_period = 1.0 / velocity_rate_hz, 1.0 / position_rate_hz
         self._next_v = self._next_p = clock()
         self._last_v: float | None = None
 
+    def start(self) -> None:
+        """Listen (again) on the same address: the first start fixes an ephemeral port."""
+        if self._sock is not None:
+            return
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(self._bind)
+        sock.listen(4)
+        sock.setblocking(False)
+        self._sock, self._bind = sock, sock.getsockname()
+
+    def stop(self) -> None:
+        """Close every connection and stop listening (connections are refused until :meth:`start`)."""
+        self.drop_clients()
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def drop_clients(self) -> None:
+        for c in self._clients:
+            c.close()
+        self._clients.clear()
+
+    @property
+    def running(self) -> bool:
+        return self._sock is not None
+
     @property
     def address(self) -> tuple[str, int]:
-        return self._sock.getsockname()
+        return self._bind
 
     @property
     def n_clients(self) -> int:
         return len(self._clients)
 
     def _accept(self) -> None:
-        while select.select([self._sock], [], [], 0)[0]:
+        while self._sock is not None and select.select([self._sock], [], [], 0)[0]:
             try:
                 conn, _ = self._sock.accept()
             except (BlockingIOError, InterruptedError):
@@ -163,7 +190,9 @@ class DvlServer:
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self._clients.append(conn)
 
-    def broadcast(self, line: bytes) -> None:
+    def broadcast(self, line: bytes) -> int:
+        """Send one line to every client; returns how many received it whole."""
+        delivered = 0
         for c in list(self._clients):
             try:
                 sent = c.send(line)
@@ -172,22 +201,25 @@ class DvlServer:
             if sent != len(line):  # a partial line would corrupt the stream: drop the client
                 self._clients.remove(c)
                 c.close()
+            else:
+                delivered += 1
+        return delivered
 
     def update(self) -> int:
-        """Accept clients and send due reports; returns how many reports were sent."""
+        """Accept clients and send due reports; returns how many reports reached a client (the
+        schedule runs on while nobody listens or the server is stopped, so nothing bursts later)."""
         self._accept()
         now, n = self._clock(), 0
         if now >= self._next_v:
             dt_ms = 0.0 if self._last_v is None else (now - self._last_v) * 1000.0
-            self.broadcast(encode_report(velocity_report(self._velocity(), dt_ms, int(now * 1e6))))
-            self._last_v, self._next_v, n = now, max(self._next_v + self._v_period, now), n + 1
+            if self._clients:
+                n += self.broadcast(encode_report(velocity_report(self._velocity(), dt_ms, int(now * 1e6)))) > 0
+            self._last_v, self._next_v = now, max(self._next_v + self._v_period, now)
         if self._position is not None and now >= self._next_p:
-            self.broadcast(encode_report(position_report(self._position())))
-            self._next_p, n = max(self._next_p + self._p_period, now), n + 1
+            if self._clients:
+                n += self.broadcast(encode_report(position_report(self._position()))) > 0
+            self._next_p = max(self._next_p + self._p_period, now)
         return n
 
     def close(self) -> None:
-        for c in self._clients:
-            c.close()
-        self._clients.clear()
-        self._sock.close()
+        self.stop()

@@ -10,6 +10,14 @@ then MAVLink and the DVL are served at t, and the command for [t, t + 0.1) is sa
 clock leaves t: the emulator's 8 thruster outputs (zero when disarmed, passthrough included
 unless ``gate_thrusters_on_arming`` is False) and its 5 aux joint targets. STATUSTEXT from the
 companion is forwarded to the ground station, as BlueOS's router does.
+
+The arm and the object (firmware_bridge.arm_wire, streams off until the companion asks with
+MAV_CMD_SET_MESSAGE_INTERVAL): the joint encoders as NAMED_VALUE_FLOAT ``ARM_Q1..5`` /
+``ARM_QD1..5``, and the object pose in the gripper frame as LANDING_TARGET (MAV_FRAME_BODY_FRD,
+position_valid = 1, x/y/z and q). The object pose is a documented stand-in for the wrist camera's
+perception head, which does not exist yet: it is the simulator's truth (the env's full-state
+object channels), published only while the object is within OBJECT_VISIBLE_M (2 m) of the
+gripper, as far as the camera would see it; otherwise position_valid = 0.
 """
 
 from __future__ import annotations
@@ -22,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from aquawam_edge.layout import COMMAND_HIGH, COMMAND_LOW, DT_S
+from aquawam_edge.layout import COMMAND_HIGH, COMMAND_LOW, DT_S, FULL
 from firmware_bridge.errors import SigningKeyError
 from firmware_bridge.signing import load_signing_key
 from sim.ardusub_emulator import ArduSubEmulator, EmulatorConfig
@@ -102,6 +110,12 @@ class StepRecord:
     joint_targets: np.ndarray  # (5,)
 
 
+def _object_pose(obs: dict) -> np.ndarray | None:
+    """The object pose (6,) in the gripper frame from a full-state observation; None without an arm."""
+    s = obs["state"]
+    return s[FULL.object_pos.start: FULL.object_rot.stop].astype(np.float64) if s.shape[0] == FULL.dim else None
+
+
 def _world(config: SitlConfig) -> tuple[EnvConfig, EpisodeSpec, int, object]:
     if config.task is None:
         return EnvConfig(), config.episode or EpisodeSpec(), config.seed, None
@@ -119,8 +133,9 @@ class Sitl:
         self.config = c = config
         env_cfg, episode, seed, self.spec = _world(c)
         self.env = AquaEnv(env_cfg)
-        _, info = self.env.reset(seed=seed, options={"episode": episode})
-        self.telemetry = EnvTelemetry(info["sensors"], np.array(episode.position_ned_m))
+        obs, info = self.env.reset(seed=seed, options={"episode": episode})
+        self.telemetry = EnvTelemetry(info["sensors"], np.array(episode.position_ned_m),
+                                      object_pose_gripper=_object_pose(obs))
         self._ticks = 0
         self.clock = self.sim_time_s if c.lockstep else time.monotonic
         self.emulator = ArduSubEmulator(self.telemetry, c.emulator, self.clock)
@@ -156,7 +171,7 @@ class Sitl:
         self.truth_log: list = [info["truth"]] if c.record_truth else []
         self.statustexts: deque[tuple[float, str]] = deque(maxlen=1000)  #: from the companion/GCS
         self.control_messages = 0  #: RC override / MANUAL_CONTROL handled
-        self.dvl_reports_sent = 0
+        self.dvl_reports_sent = 0  #: DVL reports that reached a client
         self.overruns = 0  #: real time: control steps that started late by more than one tick
         self.thruster_log: list[tuple[float, tuple[int, ...]]] = []  #: (monotonic, servo 1..8 µs)
         self._last_pwm: tuple[int, ...] | None = None
@@ -227,12 +242,38 @@ class Sitl:
 
             p, q = boat_pose(self.spec, v.time_s)
             v.data.mocap_pos[self._boat], v.data.mocap_quat[self._boat] = p, q
-        _, _, _, _, info = self.env.step(cmd)
-        self.telemetry.observe(info["sensors"])
+        obs, _, _, _, info = self.env.step(cmd)
+        self.telemetry.observe(info["sensors"], _object_pose(obs))
         if self.config.record_truth:
             self.truth_log.append(info["truth"])
         if self._cameras is not None and v.step_count % self._camera_every == 0:
             self._camera_sender.send(self._cameras.render(v.data), v.time_s)
+
+    def recorded_trajectory(self):
+        """What the judges score (needs ``record_truth``): the truth at every control step, the
+        gripper command the physics applied from it on, the grasp point and the trial's object."""
+        from sim.tasks.geometry import yaw_from_quat
+        from sim.tasks.trajectory import Trajectory
+
+        if not self.truth_log:
+            raise RuntimeError("no recorded truth: run the SITL with SitlConfig(record_truth=True)")
+        truths = list(self.truth_log)
+        applied = [float(r.joint_targets[0]) for r in self.trace]
+        if len(applied) != len(truths) - 1:
+            raise RuntimeError(f"the step trace holds {len(applied)} steps for {len(truths)} truth samples: "
+                               "raise SitlConfig.trace_len")
+        gripper = np.array(applied + [float(self._held[8])])
+        name = None
+        if self.spec is not None:
+            from sim.scenes import object_name
+
+            name = object_name(self.spec)
+        return Trajectory(
+            t_s=np.array([t.time_s for t in truths]), position_ned_m=np.array([t.position_ned_m for t in truths]),
+            yaw_rad=np.array([yaw_from_quat(t.quat_wxyz) for t in truths]), gripper_m=gripper,
+            gripper_position_ned_m=np.array([t.tcp_position_ned_m for t in truths]),
+            object_position_ned_m=None if name is None else np.array([t.objects[name][0] for t in truths]),
+        )
 
     # --- lock-step ------------------------------------------------------------------------------
     def advance(self, dt_s: float) -> None:

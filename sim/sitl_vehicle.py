@@ -6,7 +6,10 @@ report. Position is what ArduSub's EKF has with a DVL: dead reckoning of the DVL
 by the AHRS attitude, from the true start position (an EKF origin set at launch), depth from the
 pressure sensor. Without bottom lock there is no horizontal estimate: position and velocity read
 NaN (the bridge drops non-finite LOCAL_POSITION_NED as stale); the dead reckoning resumes, with
-its drift, when lock returns. Ground truth is never reported.
+its drift, when lock returns. Ground truth is never reported, with one documented exception: the
+object pose in the gripper frame comes from the simulator's truth (the env's full state), as a
+stand-in for the wrist camera's perception head that does not exist yet, and only while the
+object is within the camera's range (aquawam_edge.layout.OBJECT_VISIBLE_M).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import math
 
 import numpy as np
 
+from aquawam_edge.layout import OBJECT_VISIBLE_M
 from sim.dvl_server import DvlPositionSample, DvlVelocitySample
 from sim.sensors import SensorFrame
 
@@ -43,10 +47,13 @@ def quat_to_matrix(q_wxyz: np.ndarray) -> np.ndarray:
 class EnvTelemetry:
     """Implements ``sim.ardusub_emulator.VehicleTelemetry`` and feeds ``sim.dvl_server.DvlServer``.
 
-    ``start_position_ned_m`` (3,): the EKF origin's offset, i.e. where the vehicle was launched.
+    ``start_position_ned_m`` (3,): the EKF origin's offset, i.e. where the vehicle was launched;
+    ``object_pose_gripper`` (6,) or None: the object in the gripper frame (the env's full-state
+    channels), as :meth:`observe` takes it.
     """
 
-    def __init__(self, frame: SensorFrame, start_position_ned_m: np.ndarray, ctrl_dt_s: float = 0.1) -> None:
+    def __init__(self, frame: SensorFrame, start_position_ned_m: np.ndarray, ctrl_dt_s: float = 0.1,
+                 object_pose_gripper: np.ndarray | None = None) -> None:
         self._dt_s = ctrl_dt_s
         self._start = np.asarray(start_position_ned_m, dtype=np.float64).copy()
         self._xy = self._start[:2].copy()
@@ -54,10 +61,13 @@ class EnvTelemetry:
         self.frame = frame
         self._rpy = quat_to_rpy(frame.imu.attitude_wxyz)
         self._v_ned = _NAN3
+        self._object = _visible(object_pose_gripper)
 
-    def observe(self, frame: SensorFrame) -> None:
-        """Take the sensor frame after one control step (dead-reckons over that step)."""
+    def observe(self, frame: SensorFrame, object_pose_gripper: np.ndarray | None = None) -> None:
+        """Take the sensor frame after one control step (dead-reckons over that step), and the
+        object pose (6,) in the gripper frame if the world has one."""
         self.frame = frame
+        self._object = _visible(object_pose_gripper)
         self._rpy = quat_to_rpy(frame.imu.attitude_wxyz)
         if frame.dvl.valid:
             self._v_ned = quat_to_matrix(frame.imu.attitude_wxyz) @ frame.dvl.velocity_body_m_s
@@ -91,6 +101,16 @@ class EnvTelemetry:
     def velocity_ned_m_s(self) -> np.ndarray:
         return self._v_ned
 
+    # --- the arm (sim.ardusub_emulator streams these when asked) --------------------------------
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Encoder positions and velocities (5,) each, layout units (the SensorFrame's)."""
+        return self.frame.joint_pos, self.frame.joint_vel
+
+    def object_pose_gripper(self) -> np.ndarray | None:
+        """Object position (m) and rotation vector (rad) in the gripper frame (6,), or None when the
+        wrist camera would not see it (farther than OBJECT_VISIBLE_M, or no object)."""
+        return self._object
+
     # --- the DVL's own reports -----------------------------------------------------------------
     def dvl_velocity(self) -> DvlVelocitySample:
         """The A50 velocity report of the latest ping (no lock: velocity and altitude None)."""
@@ -111,3 +131,12 @@ class EnvTelemetry:
             ts_s=float(self.frame.time_s),
             status=0 if self.frame.dvl.valid else 1,
         )
+
+
+def _visible(pose: np.ndarray | None) -> np.ndarray | None:
+    if pose is None:
+        return None
+    p = np.asarray(pose, dtype=np.float64)
+    if p.shape != (6,) or not np.all(np.isfinite(p)) or not np.linalg.norm(p[:3]) <= OBJECT_VISIBLE_M:
+        return None
+    return p.copy()

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from firmware_bridge.bridge import Bridge, BridgeConfig
 from firmware_bridge.link import Link, LinkConfig
-from firmware_bridge.telemetry import DvlClient
+from firmware_bridge.telemetry import DvlClient, DvlReconnect
 from sim.env import EpisodeSpec
 from sim.sitl_server import Sitl, SitlConfig
 
@@ -21,9 +21,10 @@ def make_sitl(**overrides) -> Sitl:
 
 
 def make_bridge(sitl: Sitl, source, url: str | None = None, dvl: bool = True,
-                signing_key_path: str | None = None, **config) -> Bridge:
+                signing_key_path: str | None = None, dvl_reconnect: DvlReconnect = DvlReconnect(),
+                **config) -> Bridge:
     host, port = sitl.companion.address
     link = Link(LinkConfig(url or f"udpout:{host}:{port}", heartbeat_timeout_s=10.0,
                            signing_key_path=signing_key_path))
-    client = DvlClient(*sitl.dvl.address, clock=sitl.clock) if dvl else None
+    client = DvlClient(*sitl.dvl.address, clock=sitl.clock, reconnect=dvl_reconnect) if dvl else None
     return Bridge(link, source, BridgeConfig(**config), dvl=client, clock=sitl.clock)

@@ -1,0 +1,187 @@
+"""The DVL client gets its A50 back by itself: a dropped socket, a rebooting DVL (refused, then back
+on the same port), a silent connection; bounded backoff on the client's clock; the bridge flies blind
+(velocity invalid) meanwhile, keeps its command loop going and reports the events by STATUSTEXT.
+All times are on injected clocks (a fake clock, or the lock-step SITL's); nothing is timed."""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+
+import numpy as np
+import pytest
+
+from firmware_bridge.telemetry import DvlClient, DvlReconnect, DvlVelocityReading
+from sim.dvl_server import DvlServer, DvlVelocitySample
+from tests.fakes.clock import FakeClock
+from tests.fakes.lockstep import Lockstep
+from tests.fakes.sitl_world import make_bridge, make_sitl
+
+LOCKED = DvlVelocitySample((0.3, -0.1, 0.02), 2.4)
+STEP_S = 0.05
+BACKOFF = DvlReconnect(first_retry_s=0.2, max_retry_s=1.6, silence_timeout_s=1.0)
+
+
+def _pair(clock: FakeClock, reconnect: DvlReconnect = BACKOFF) -> tuple[DvlServer, DvlClient]:
+    server = DvlServer(lambda: LOCKED, port=0, velocity_rate_hz=10.0, clock=clock)
+    return server, DvlClient(*server.address, clock=clock, reconnect=reconnect)
+
+
+def _run(server: DvlServer, client: DvlClient, clock: FakeClock, seconds: float) -> list:
+    """Serve and poll every STEP_S of fake time; each step waits (bounded) for the bytes in flight."""
+    out = []
+    for _ in range(int(round(seconds / STEP_S))):
+        server.update()
+        for _ in range(3):
+            if client._sock is not None:
+                select.select([client._sock], [client._sock] if client._connecting else [], [], 0.02)
+            got = client.poll()
+            out += got
+            if got or not (client.connected or client._connecting):
+                break
+        clock.advance(STEP_S)
+    return out
+
+
+def _velocities(readings) -> list[DvlVelocityReading]:
+    return [r for r in readings if isinstance(r, DvlVelocityReading)]
+
+
+def test_client_reconnects_after_the_dvl_drops_the_socket():
+    clock = FakeClock()
+    server, client = _pair(clock)
+    try:
+        assert client.connected and client.connects == 1 and client.reconnects == 0
+        assert _velocities(_run(server, client, clock, 0.5))
+        server.drop_clients()
+        _run(server, client, clock, STEP_S)
+        assert not client.connected and client.disconnects == 1
+        assert client.events[-1].text == "DVL link lost (closed by the DVL)" and not client.events[-1].up
+        dropped_at = clock()
+        after = _velocities(_run(server, client, clock, 1.0))
+        assert client.connected and client.reconnects == 1 and client.events[-1].up
+        assert after and all(r.valid and r.velocity_body_m_s == LOCKED.velocity_body_m_s for r in after)
+        assert client.attempts[-1] - dropped_at == pytest.approx(BACKOFF.first_retry_s, abs=STEP_S + 1e-9)
+    finally:
+        client.close(), server.close()
+
+
+def test_backoff_doubles_while_refused_is_bounded_and_ends_when_the_dvl_is_back():
+    clock = FakeClock()
+    server, client = _pair(clock)
+    try:
+        _run(server, client, clock, 0.3)
+        server.stop()  # the A50 reboots: connections closed, then refused
+        _run(server, client, clock, 8.0)
+        assert not client.connected and client.reconnects == 0
+        gaps = np.diff(list(client.attempts)[1:])  # the first entry is the constructor's attempt
+        assert len(gaps) >= 5 and np.all(gaps <= BACKOFF.max_retry_s + STEP_S + 1e-9)
+        np.testing.assert_allclose(gaps[:4], [0.2, 0.4, 0.8, 1.6], atol=STEP_S + 1e-9)
+        assert np.all(np.diff(gaps) >= -1e-9)  # never shorter than the step before
+        assert client.connect_failures == len(gaps) + 1  # every attempt since the drop failed
+        texts = [e.text for e in client.events]
+        assert texts.count("DVL link lost (closed by the DVL)") == 1
+        assert sum("connect failed" in t for t in texts) == 1  # one event per outage, not per retry
+        server.start()
+        back = clock()
+        readings = _velocities(_run(server, client, clock, 2.5))
+        assert client.connected and client.reconnects == 1 and readings
+        assert client.connected_since_s - back <= BACKOFF.max_retry_s + STEP_S + 1e-9
+        assert client.retry_delay_s == BACKOFF.first_retry_s  # data came: the backoff starts over
+    finally:
+        client.close(), server.close()
+
+
+def test_a_silent_connection_is_dropped_and_retried():
+    clock = FakeClock()
+    mute = socket.socket()
+    mute.bind(("127.0.0.1", 0))
+    mute.listen(4)  # accepts (the kernel does) but never sends: a hung DVL
+    client = DvlClient(*mute.getsockname(), clock=clock, reconnect=BACKOFF)
+    try:
+        assert client.connected
+        for _ in range(int(round((BACKOFF.silence_timeout_s + 0.1) / STEP_S))):
+            client.poll()
+            clock.advance(STEP_S)
+        assert client.disconnects == 1 and client.events[0].text.startswith("DVL link lost (silent for")
+    finally:
+        client.close(), mute.close()
+
+
+def test_an_unreachable_dvl_at_start_is_retried_not_raised():
+    probe = socket.socket()
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()  # nothing listens there now
+    clock = FakeClock()
+    client = DvlClient("127.0.0.1", port, clock=clock, reconnect=BACKOFF)
+    try:
+        assert not client.connected and client.connect_failures == 1 and client.poll() == []
+        assert client.events[0].text.startswith("DVL unreachable")
+        server = DvlServer(lambda: LOCKED, port=port, velocity_rate_hz=10.0, clock=clock)
+        try:
+            assert _velocities(_run(server, client, clock, 1.0)) and client.reconnects == 1
+        finally:
+            server.close()
+    finally:
+        client.close()
+
+
+@pytest.mark.parametrize("port", [0, 70000, "16171", True])
+def test_bad_port_is_a_clear_error(port):
+    with pytest.raises(ValueError, match="DVL port"):
+        DvlClient("127.0.0.1", port)
+
+
+def test_bad_backoff_settings_are_rejected():
+    with pytest.raises(ValueError, match="first_retry_s"):
+        DvlReconnect(first_retry_s=3.0, max_retry_s=2.0)
+    with pytest.raises(ValueError, match="timeouts"):
+        DvlReconnect(silence_timeout_s=0.0)
+
+
+class _Recorder:
+    """A decision source that records what each decision saw (and never flies)."""
+
+    def __init__(self) -> None:
+        self.seen: list[tuple[float, bool, float]] = []
+
+    def __call__(self, inp):
+        self.seen.append((inp.state.t_s, inp.state.dvl_valid, inp.state.velocity_body_m_s[0]))
+        return None
+
+
+def test_bridge_flies_blind_while_the_dvl_reboots_and_recovers_by_itself():
+    with make_sitl() as sitl:
+        source = _Recorder()
+        bridge = make_bridge(sitl, source, dvl_reconnect=BACKOFF)
+        try:
+            ls = Lockstep(sitl, bridge)
+            ls.call(lambda: bridge.prepare())
+            ls.run(1.0)
+            assert bridge.state().dvl_valid and math.isfinite(bridge.state().velocity_body_m_s[0])
+            ticks0 = len(bridge.log)
+            sitl.dvl.stop()
+            ls.run(0.1)
+            s = bridge.state()
+            assert not s.dvl_valid and math.isnan(s.velocity_body_m_s[0]) and not bridge.dvl.connected
+            ls.run(3.0)  # down: refused, retried with backoff; the command loop goes on
+            assert len(bridge.log) - ticks0 == 31 and ls.sync_misses == 0
+            assert bridge.dvl.connect_failures >= 3 and bridge.dvl.reconnects == 0
+            assert not bridge.state().dvl_valid
+            sitl.dvl.start()
+            back = sitl.clock()
+            ls.run(BACKOFF.max_retry_s + 0.5, until=lambda: bridge.state().dvl_valid)
+            assert bridge.state().dvl_valid and bridge.dvl.reconnects == 1
+            assert sitl.clock() - back <= BACKOFF.max_retry_s + 0.3
+            n = bridge.dvl_readings
+            ls.run(1.0)
+            assert bridge.dvl_readings - n >= 10 and bridge.state().dvl_valid  # 10 Hz velocity + 5 Hz position
+            texts = [t for _, t in sitl.statustexts]
+            assert "AQW DVL link lost (closed by the DVL)" in texts and "AQW DVL reconnected (#1)" in texts
+            blind = [v for t, v, _ in source.seen if back - 3.0 < t < back]
+            assert blind and not any(blind)  # decisions went on meanwhile, told the DVL was invalid
+            assert ls.sync_misses == 0
+        finally:
+            bridge.close()
