@@ -3,8 +3,10 @@
 The composition root of the companion computer, and the one aquawam_edge module that imports
 ``firmware_bridge`` (DESIGN.md §2). State from telemetry and the DVL socket, a decision every
 0.5 s on the bridge's decision thread, commands at 10 Hz; the runtime's DEGRADED state and the
-failsafe events go to the vehicle as STATUSTEXT. Goals are NED waypoints (the perception heads
-that would supply them do not exist yet).
+failsafe events go to the vehicle as STATUSTEXT. Goals are NED waypoints (``--waypoint``), or a
+benchmark task's program (``--task``: sim.tasks, numpy only, imported only then) run on the
+companion from its own telemetry, the object pose from the wire (the perception heads that would
+supply goals do not exist yet).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 
 from aquawam_edge import layout
 from aquawam_edge.budgets import Health, LatencyMonitor
+from aquawam_edge.feed import ProgramFeed, goal_key, release
 from aquawam_edge.planner import Observation, Planner, PlannerConfig
 
 #: Waypoint reach (the task schema's goto rule) and the goal speed law min(v_max, d / 2 s).
@@ -69,20 +72,41 @@ def pad_to_full(vehicle_rows: np.ndarray) -> np.ndarray:
     return out
 
 
-class RuntimeSource:
-    """The bridge's decision source: ``DecisionInput`` → Algorithm 1 → ``Plan`` (K commands)."""
+class _PlannerSource:
+    """What the bridge's decision sources share: a decision → a Plan, latency and mode counts."""
 
-    def __init__(self, planner: Planner, goal: WaypointGoal, monitor: LatencyMonitor | None = None,
-                 deadline_s: float = 0.05) -> None:
+    def __init__(self, planner: Planner, monitor: LatencyMonitor | None, deadline_s: float) -> None:
         """``deadline_s``: the bridge's wait for a plan (BridgeConfig.decision_wait_s); later is a miss."""
-        self.planner, self.goal, self.deadline_s = planner, goal, deadline_s
+        self.planner, self.deadline_s = planner, deadline_s
         self.monitor = monitor or LatencyMonitor()
         self.timings: list = []
         self.modes: dict[str, int] = {}
 
-    def __call__(self, inp):
+    def _plan(self, d, commands: np.ndarray):
         from firmware_bridge.bridge import Plan
 
+        self.timings.append(d.timings)
+        self.modes[d.mode] = self.modes.get(d.mode, 0) + 1
+        health = self.monitor.record(d.timings, missed=d.timings.total_ms > 1e3 * self.deadline_s)
+        events = (f"aquawam: plan rejected ({d.reason})",) if d.mode == "rejected" else ()
+        return Plan(np.asarray(commands, np.float32), fresh=d.mode != "rejected",
+                    degraded=health is Health.DEGRADED, events=events)
+
+    def latency_ms(self) -> dict[str, float]:
+        tot = np.array([t.total_ms for t in self.timings]) if self.timings else np.zeros(1)
+        return {"decisions": len(self.timings), "p50_ms": float(np.percentile(tot, 50)),
+                "p99_ms": float(np.percentile(tot, 99)), "max_ms": float(tot.max())}
+
+
+class RuntimeSource(_PlannerSource):
+    """The bridge's decision source: ``DecisionInput`` → Algorithm 1 → ``Plan`` (K commands)."""
+
+    def __init__(self, planner: Planner, goal: WaypointGoal, monitor: LatencyMonitor | None = None,
+                 deadline_s: float = 0.05) -> None:
+        super().__init__(planner, monitor, deadline_s)
+        self.goal = goal
+
+    def __call__(self, inp):
         st = inp.state
         roll, pitch, yaw = st.attitude_rad
         if not all(math.isfinite(a) for a in (roll, pitch, yaw)):
@@ -92,21 +116,104 @@ class RuntimeSource:
                           attitude_rad=np.array([roll, pitch, yaw]), goal_velocity_body_m_s=vg,
                           dvl_valid=bool(st.dvl_valid), goal_changed=changed)
         d = self.planner.decide(obs)
-        self.timings.append(d.timings)
-        self.modes[d.mode] = self.modes.get(d.mode, 0) + 1
-        health = self.monitor.record(d.timings, missed=d.timings.total_ms > 1e3 * self.deadline_s)
-        events = (f"aquawam: plan rejected ({d.reason})",) if d.mode == "rejected" else ()
-        return Plan(np.asarray(d.commands, np.float32), fresh=d.mode != "rejected",
-                    degraded=health is Health.DEGRADED, events=events)
-
-    def latency_ms(self) -> dict[str, float]:
-        tot = np.array([t.total_ms for t in self.timings]) if self.timings else np.zeros(1)
-        return {"decisions": len(self.timings), "p50_ms": float(np.percentile(tot, 50)),
-                "p99_ms": float(np.percentile(tot, 99)), "max_ms": float(tot.max())}
+        return self._plan(d, d.commands)
 
 
-def build_source(bundle: str | os.PathLike, waypoints, v_max_m_s: float = 0.25) -> RuntimeSource:
-    """Load and verify the bundle, build its sessions once, and wrap the planner."""
+def quat_from_rpy(rpy_rad) -> np.ndarray:
+    """Roll, pitch, yaw (ZYX, rad) → quaternion (4,) w, x, y, z, body FRD → NED."""
+    r, p, y = (0.5 * float(a) for a in rpy_rad)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+class ProgramSource(_PlannerSource):
+    """A task program (sim.tasks.program.TaskProgram, or anything with its ``update``) flown over the
+    bridge, fed by :class:`aquawam_edge.feed.ProgramFeed` like the in-process policy.
+
+    Every tick, on the command loop (``observe_tick``, cheap): the full state from the companion's
+    telemetry (encoders; without a fresh sample the arm is taken at its ready pose, as
+    :func:`pad_to_full` does), the history row, and the program updated from the companion's own
+    pose: LOCAL_POSITION_NED and ATTITUDE, the gripper point at ``gripper_in_body_m`` (the
+    planner's ready-pose lever), the object's centre from the wire's object pose in the gripper
+    frame (``R_bg`` of the planner's pulse score), "closed" from the gripper command last sent. A
+    new program goal asks the bridge for a decision at once. Without a position or attitude the
+    program holds its last step. Each decision (on the bridge's decision thread) uses the snapshot
+    of its own tick; after the program is done the plans hold still (thrusters neutral, the arm
+    where it is). ``advances``: (t_s, sub-goal index) each time the program moved on.
+    """
+
+    def __init__(self, planner: Planner, program, monitor: LatencyMonitor | None = None,
+                 deadline_s: float = 0.05) -> None:
+        super().__init__(planner, monitor, deadline_s)
+        from sim.tasks.geometry import quat_to_matrix  # sim.tasks is numpy only (a test checks it)
+        from sim.tasks.trajectory import GRIPPER_CLOSED_THRESHOLD_M
+
+        self._rotation = quat_to_matrix
+        self.program = program
+        self.feed = ProgramFeed(planner, has_object=True)
+        self._lever = np.asarray(planner.config.gripper_in_body_m, np.float64)
+        self._r_bg = planner.config.pulse_score.r_bg
+        self._closed_m = GRIPPER_CLOSED_THRESHOLD_M
+        self.step = None  #: the program's latest step
+        self.advances: list[tuple[float, int]] = []
+        self.holds = 0  #: ticks the program held its step for want of a pose
+
+    @property
+    def done(self) -> bool:
+        return self.step is not None and self.step.done
+
+    def full_state(self, st) -> np.ndarray:
+        """VehicleState → s_t (35,) float32 (NaN where unknown; the arm at its ready pose without encoders)."""
+        s = np.concatenate([st.vehicle_vector(), st.arm_vector()]).astype(np.float32)
+        if not np.all(np.isfinite(s[layout.FULL.joint_pos.start: layout.FULL.joint_vel.stop])):
+            s[layout.FULL.joint_pos], s[layout.FULL.joint_vel] = layout.READY_POSE, 0.0
+        return s
+
+    def observe_tick(self, st):
+        from dataclasses import replace
+
+        from firmware_bridge.bridge import TickNote
+
+        state = self.full_state(st)
+        self.feed.observe(state, applied_command=st.last_command)
+        att = np.asarray(st.attitude_rad, np.float64)
+        pos = np.asarray(st.position_ned_m, np.float64)
+        if np.all(np.isfinite(att)) and np.all(np.isfinite(pos)):
+            q = quat_from_rpy(att)
+            r = self._rotation(q)
+            grip = pos + r @ self._lever
+            p_obj = state[layout.FULL.object_pos].astype(np.float64)
+            obj = grip + r @ (self._r_bg @ p_obj) if np.all(np.isfinite(p_obj)) else None
+            closed = float(st.last_command[layout.JOINT_TARGETS.start]) >= self._closed_m
+            self.step = self.program.update(pos, q, st.t_s, gripper_position_ned_m=grip,
+                                            object_position_ned_m=obj, gripper_closed=closed)
+            if self.step.advanced:
+                self.advances.append((st.t_s, self.step.index))
+        elif self.step is not None:
+            self.holds += 1
+            self.step = replace(self.step, advanced=False)
+        if self.step is None or not np.all(np.isfinite(att)):
+            return TickNote(False, None)  # nothing to plan from yet: no plan, the bridge's failsafe acts
+        obs = self.feed.observation(self.step, att, st.dvl_valid, copy=True)
+        return TickNote(self.feed.goal_changed(self.step), (self.step, obs, st.last_command.copy()))
+
+    def __call__(self, inp):
+        if inp.context is None:
+            return None
+        step, obs, last = inp.context
+        if step.done:
+            from firmware_bridge.bridge import Plan
+
+            self.feed.goal_key = goal_key(step)
+            hold = np.tile(layout.neutral_command(), (layout.K, 1))
+            hold[:, layout.JOINT_TARGETS] = last[layout.JOINT_TARGETS]
+            return Plan(release(hold, step))
+        d = self.feed.decide(step, obs)
+        return self._plan(d, release(d.commands, step))
+
+
+def _planner(bundle: str | os.PathLike, v_max_m_s: float) -> Planner:
     from dataclasses import replace
 
     from aquawam_edge.bundle import load_bundle
@@ -115,8 +222,23 @@ def build_source(bundle: str | os.PathLike, waypoints, v_max_m_s: float = 0.25) 
     nets = networks_from_bundle(load_bundle(bundle))
     base = PlannerConfig()
     cfg = replace(base, score=replace(base.score, v_max_m_s=v_max_m_s))
-    planner = Planner(nets.vehicle, nets.full, nets.library, nets.estimator, nets.outcome, cfg)
-    return RuntimeSource(planner, WaypointGoal(waypoints, v_max_m_s))
+    return Planner(nets.vehicle, nets.full, nets.library, nets.estimator, nets.outcome, cfg)
+
+
+def build_source(bundle: str | os.PathLike, waypoints, v_max_m_s: float = 0.25) -> RuntimeSource:
+    """Load and verify the bundle, build its sessions once, and wrap the planner."""
+    return RuntimeSource(_planner(bundle, v_max_m_s), WaypointGoal(waypoints, v_max_m_s))
+
+
+def build_program_source(bundle: str | os.PathLike, task: str, trial: int = 0) -> ProgramSource:
+    """The bundle's planner and the program of benchmark trial (``task``, ``trial``) (its sub-goals;
+    v_max of the first, as the in-process policy)."""
+    from sim.tasks.program import TaskProgram
+    from sim.tasks.worlds import trial_spec
+
+    spec = trial_spec(task, trial)
+    planner = _planner(bundle, spec.subgoals[0].rule.v_max_m_s)
+    return ProgramSource(planner, TaskProgram(spec.subgoals, gripper_offset_body_m=planner.config.gripper_in_body_m))
 
 
 def _point(text: str) -> tuple[float, float, float]:
@@ -131,8 +253,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dvl", default="127.0.0.1:16171", help="A50 DVL HOST:PORT, or 'none'")
     p.add_argument("--bundle", default=str(Path(__file__).resolve().parents[1] / "models" / "aquawam-v1"))
     p.add_argument("--mode", choices=("pilot", "thrusters"), default="pilot")
-    p.add_argument("--waypoint", type=_point, action="append", required=True, help="N,E,D (m); repeat in order")
-    p.add_argument("--v-max", type=float, default=0.25, help="speed cap of the goal velocity (m/s)")
+    goal = p.add_mutually_exclusive_group(required=True)
+    goal.add_argument("--waypoint", type=_point, action="append", help="N,E,D (m); repeat in order")
+    goal.add_argument("--task", default=None, help="fly this benchmark task's program (e.g. 'pick red shallow'); "
+                      "the vehicle must be the SITL of the same task and trial (`aquawam sitl --task`)")
+    p.add_argument("--trial", type=int, default=0, help="trial of --task")
+    p.add_argument("--v-max", type=float, default=0.25, help="speed cap of the goal velocity (m/s), --waypoint")
     p.add_argument("--duration", type=float, default=math.inf, help="seconds to fly")
     p.add_argument("--arm", action="store_true", help="arm and set MANUAL (otherwise the pilot must)")
     p.add_argument("--signing-key", default=None, help="32-byte MAVLink 2 signing key file")
@@ -140,31 +266,48 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from firmware_bridge.bridge import Bridge, BridgeConfig
+    from firmware_bridge.bridge import ARM_TELEMETRY_RATES_HZ, Bridge, BridgeConfig
     from firmware_bridge.commands import CommandConfig
     from firmware_bridge.link import Link, LinkConfig
     from firmware_bridge.telemetry import DvlClient
 
-    source = build_source(args.bundle, args.waypoint, args.v_max)
+    if args.task is not None:
+        source = build_program_source(args.bundle, args.task, args.trial)
+        config = BridgeConfig(command=CommandConfig(mode=args.mode),
+                              telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ)
+    else:
+        source = build_source(args.bundle, args.waypoint, args.v_max)
+        config = BridgeConfig(command=CommandConfig(mode=args.mode))
+    done = (lambda: source.done) if args.task is not None else (lambda: source.goal.done)
     dvl = None if args.dvl == "none" else DvlClient(*_host_port(args.dvl))
-    bridge = Bridge(Link(LinkConfig(args.connect, signing_key_path=args.signing_key)), source,
-                    BridgeConfig(command=CommandConfig(mode=args.mode)), dvl=dvl)
+    bridge = Bridge(Link(LinkConfig(args.connect, signing_key_path=args.signing_key)), source, config, dvl=dvl)
     try:
         bridge.prepare(arm=args.arm, mode="MANUAL" if args.arm else None)
-        bridge.run(args.duration, should_stop=lambda: source.goal.done)
+        bridge.run(args.duration, should_stop=done)
     except KeyboardInterrupt:
         pass
     finally:
         bridge.close()
     report = {"latency": source.latency_ms(), "modes": source.modes, "late_plans": bridge.late_plans,
-              "waypoints_reached": source.goal.index, "waypoints": len(source.goal.waypoints)}
+              "replans": bridge.replans, "done": done()}
+    if dvl is not None:
+        report["dvl"] = {"reconnects": dvl.reconnects, "disconnects": dvl.disconnects,
+                         "connect_failures": dvl.connect_failures}
+    if args.task is not None:
+        report["program"] = {"task": args.task, "trial": args.trial, "advances": source.advances,
+                             "subgoals": len(source.program.subgoals)}
+    else:
+        report["waypoints_reached"], report["waypoints"] = source.goal.index, len(source.goal.waypoints)
     print(json.dumps(report, indent=1))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=1) + "\n")
-    return 0 if source.goal.done else 1
+    return 0 if done() else 1
 
 
 def _host_port(text: str) -> tuple[str, int]:
     host, _, port = text.rpartition(":")
-    return host or "127.0.0.1", int(port)
+    try:
+        return host or "127.0.0.1", int(port)
+    except ValueError:
+        raise SystemExit(f"--dvl: expected HOST:PORT or 'none', got {text!r}") from None

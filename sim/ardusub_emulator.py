@@ -208,6 +208,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mavlink2.MAVLINK_MSG_ID_VFR_HUD: 4.0,
     mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 5.0,
 }
+_DUE_TOLERANCE_S = 1e-6
 #: Streams this SITL adds for the arm (firmware_bridge.arm_wire), off until SET_MESSAGE_INTERVAL.
 ARM_STREAMS = frozenset({arm_wire.JOINT_STREAM_ID, arm_wire.OBJECT_STREAM_ID})
 
@@ -485,7 +486,8 @@ class ArduSubEmulator:
             out.insert(0, self.heartbeat())
             self._next_heartbeat_s = max(self._next_heartbeat_s + self.config.heartbeat_period_s, now)
         for msg_id, interval in self._intervals_s.items():
-            if now >= self._due_s.get(msg_id, now):
+            # the tolerance keeps a lock-step clock's whole ticks on schedule (0.1 + 0.1 + 0.1 > 0.3)
+            if now >= self._due_s.get(msg_id, now) - _DUE_TOLERANCE_S:
                 out.extend(self._stream_messages(msg_id))
                 self._due_s[msg_id] = max(self._due_s.get(msg_id, now) + interval, now)
         return out

@@ -23,6 +23,8 @@ from firmware_bridge.ardusub import DVL_TCP_PORT
 BEAM_TILT_RAD = math.radians(22.5)  #: A50 transducers point 22.5° off the vertical
 BEAM_AZIMUTHS_RAD = tuple(math.radians(a) for a in (45.0, 135.0, 225.0, 315.0))
 FORMAT = "json_v3.1"
+#: a lock-step clock's whole ticks stay on schedule (0.1 + 0.1 + 0.1 > 0.3 in floating point)
+_DUE_TOLERANCE_S = 1e-6
 
 
 @dataclass(frozen=True)
@@ -210,12 +212,12 @@ class DvlServer:
         schedule runs on while nobody listens or the server is stopped, so nothing bursts later)."""
         self._accept()
         now, n = self._clock(), 0
-        if now >= self._next_v:
+        if now >= self._next_v - _DUE_TOLERANCE_S:
             dt_ms = 0.0 if self._last_v is None else (now - self._last_v) * 1000.0
             if self._clients:
                 n += self.broadcast(encode_report(velocity_report(self._velocity(), dt_ms, int(now * 1e6)))) > 0
             self._last_v, self._next_v = now, max(self._next_v + self._v_period, now)
-        if self._position is not None and now >= self._next_p:
+        if self._position is not None and now >= self._next_p - _DUE_TOLERANCE_S:
             if self._clients:
                 n += self.broadcast(encode_report(position_report(self._position()))) > 0
             self._next_p = max(self._next_p + self._p_period, now)

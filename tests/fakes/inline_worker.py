@@ -1,0 +1,40 @@
+"""A decision worker that runs the source in the bridge's own thread, for lock-step runs.
+
+In lock-step the SITL's clock waits for the companion, so the bridge's real-time wait for a plan
+(BridgeConfig.decision_wait_s) would only make a slow machine drop plans a fast one keeps; this
+worker answers every request before ``wait`` returns, whatever it takes: deterministic runs.
+"""
+
+from __future__ import annotations
+
+
+class InlineWorker:
+    """Same interface as firmware_bridge.bridge.DecisionWorker."""
+
+    def __init__(self, source) -> None:
+        self._source, self._inp, self._seq = source, None, 0
+        self.errors, self.last_error = 0, ""
+
+    def request(self, inp) -> int:
+        self._seq += 1
+        self._inp = inp
+        return self._seq
+
+    def wait(self, seq: int, timeout_s: float):
+        try:
+            return True, self._source(self._inp)
+        except Exception as exc:  # noqa: BLE001 — as DecisionWorker: a failing source means "no plan"
+            self.errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            return True, None
+
+    def close(self) -> None:
+        pass
+
+
+def inline(bridge):
+    """Swap ``bridge``'s threaded worker for an InlineWorker on the same source."""
+    source = bridge.worker._source
+    bridge.worker.close()
+    bridge.worker = InlineWorker(source)
+    return bridge
