@@ -280,6 +280,8 @@ class Bridge:
             # the ACK is ArduSub's word that it armed: no need to wait up to 1 s for its HEARTBEAT
             latest = self.store.latest(T.VehicleStatusReading)
             self.failsafe.vehicle(True, mode or (latest.mode if latest else ""))
+            if latest is not None:  # heartbeats from before the ACK would say "disarmed" for up to 1 s
+                self._hb_t = latest.t_s
         return hb
 
     def set_param(self, name: str, value: float) -> Any:

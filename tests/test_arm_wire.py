@@ -170,3 +170,22 @@ def test_bridge_state_carries_encoders_and_reads_a_distant_object_as_unseen():
             assert ls.sync_misses == 0
         finally:
             bridge.close()
+
+
+def test_all_five_joint_targets_of_a_plan_reach_the_sitls_physics():
+    from firmware_bridge.bridge import Plan
+
+    target = np.array([layout.GRIPPER_CLOSED_M, 0.8, 0.2, 0.9, -0.1])
+    cmd = layout.neutral_command()
+    cmd[layout.JOINT_TARGETS] = target
+    with make_sitl() as sitl:
+        bridge = make_bridge(sitl, lambda inp: Plan(np.tile(cmd, (5, 1))), dvl=False)
+        try:
+            ls = Lockstep(sitl, bridge)
+            ls.call(lambda: bridge.prepare(arm=True, mode="MANUAL"))
+            ls.run(0.5)
+            step = (layout.JOINT_TARGET_HIGH - layout.JOINT_TARGET_LOW) / 800.0  # one µs of aux PWM
+            np.testing.assert_array_less(np.abs(sitl.emulator.joint_targets() - target), step)
+            np.testing.assert_array_less(np.abs(sitl.trace[-1].joint_targets - target), step)  # applied
+        finally:
+            bridge.close()
