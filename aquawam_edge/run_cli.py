@@ -252,7 +252,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", default="udpout:127.0.0.1:14551", help="pymavlink URL of the vehicle")
     p.add_argument("--dvl", default="127.0.0.1:16171", help="A50 DVL HOST:PORT, or 'none'")
     p.add_argument("--bundle", default=str(Path(__file__).resolve().parents[1] / "models" / "aquawam-v1"))
-    p.add_argument("--mode", choices=("pilot", "thrusters"), default="pilot")
+    p.add_argument("--mode", choices=("pilot", "thrusters"), default=None,
+                   help="how commands go out: pilot input (stock ArduSub) or thruster passthrough; default "
+                        "pilot for --waypoint, thrusters for --task (a grasp needs the planner's exact thrust: "
+                        "pilot input rebuilds it through the mixer)")
     goal = p.add_mutually_exclusive_group(required=True)
     goal.add_argument("--waypoint", type=_point, action="append", help="N,E,D (m); repeat in order")
     goal.add_argument("--task", default=None, help="fly this benchmark task's program (e.g. 'pick red shallow'); "
@@ -273,11 +276,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.task is not None:
         source = build_program_source(args.bundle, args.task, args.trial)
-        config = BridgeConfig(command=CommandConfig(mode=args.mode),
+        config = BridgeConfig(command=CommandConfig(mode=args.mode or "thrusters"),
                               telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ)
     else:
         source = build_source(args.bundle, args.waypoint, args.v_max)
-        config = BridgeConfig(command=CommandConfig(mode=args.mode))
+        config = BridgeConfig(command=CommandConfig(mode=args.mode or "pilot"))
     done = (lambda: source.done) if args.task is not None else (lambda: source.goal.done)
     dvl = None if args.dvl == "none" else DvlClient(*_host_port(args.dvl))
     bridge = Bridge(Link(LinkConfig(args.connect, signing_key_path=args.signing_key)), source, config, dvl=dvl)

@@ -2,11 +2,12 @@
 
 The SITL (real time) speaks ArduSub's MAVLink on UDP and the A50 DVL's JSON on TCP; the companion
 side (`firmware_bridge` + the runtime, as `aquawam run` composes them) flies through it:
-1. a goto task (waypoints from the trial's sub-goals);
+1. a goto task (waypoints from the trial's sub-goals), commands as pilot input (RC override);
 2. a grasp task: the task program runs on the companion from its own telemetry; the object pose
    in the gripper frame comes over MAVLink (LANDING_TARGET, published by the SITL from truth
    within 2 m as a stand-in for the wrist camera), the joint encoders as NAMED_VALUE_FLOAT, the
-   arm's targets go out as DO_SET_SERVO.
+   arm's targets go out as DO_SET_SERVO, the thrusters by RC passthrough (the planner's exact
+   values; pilot input would rebuild them through the mixer).
 A ground station on UDP 14550 sees the submarine meanwhile; its traffic is written as a ``.tlog``
 per flight. Each flight is judged by the official judge on the SITL's own recorded trajectory
 (truth, the gripper command the physics applied); latency statistics, trace plots and
@@ -35,6 +36,7 @@ def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, l
     from aquawam_edge.run_cli import build_program_source, build_source
     from benchmarks.eval_tasks import plot_trace
     from firmware_bridge.bridge import ARM_TELEMETRY_RATES_HZ, Bridge, BridgeConfig
+    from firmware_bridge.commands import CommandConfig
     from firmware_bridge.link import Link, LinkConfig
     from firmware_bridge.telemetry import DvlClient
     from sim.sitl_server import Sitl, SitlConfig
@@ -47,7 +49,10 @@ def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, l
         config, done = BridgeConfig(), (lambda: source.goal.done)
     elif kind == "grasp":
         source = build_program_source(bundle, task, trial)
-        config = BridgeConfig(telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ)
+        # thruster passthrough: pilot input rebuilds the planner's 8 values through the mixer, off by
+        # up to 0.14 (p90 0.06) within reach, where the jaws' window is ±0.7 cm
+        config = BridgeConfig(command=CommandConfig(mode="thrusters"),
+                              telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ)
         done = lambda: source.done  # noqa: E731
     else:
         raise ValueError(f"kind must be 'goto' or 'grasp', found {kind!r}")

@@ -177,6 +177,7 @@ import json, sys
 import numpy as np
 from aquawam_edge.run_cli import build_program_source
 from firmware_bridge.bridge import ARM_TELEMETRY_RATES_HZ, BridgeConfig
+from firmware_bridge.commands import CommandConfig
 from sim.tasks.judges import get_judge
 from tests.fakes.inline_worker import inline
 from tests.fakes.lockstep import Lockstep
@@ -185,25 +186,34 @@ from tests.fakes.sitl_world import make_bridge, make_sitl
 task = sys.argv[1]
 src = build_program_source(sys.argv[2], task, 0)
 with make_sitl(task=task, episode=None, record_truth=True) as sitl:
-    bridge = inline(make_bridge(sitl, src, telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ))
+    bridge = inline(make_bridge(sitl, src, command=CommandConfig(mode="thrusters"),
+                                telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ))
     try:
         ls = Lockstep(sitl, bridge)
         ls.call(lambda: bridge.prepare(arm=True, mode="MANUAL"))
         ls.run(sitl.spec.episode_s, until=lambda: src.done)
+        sent = np.array([r.command[:8] for r in bridge.log if r.command is not None])
+        applied = np.array([r.thrusters for r in sitl.trace])[: len(sent)]
         verdict = get_judge("official")(sitl.spec, sitl.recorded_trajectory())
     finally:
         bridge.close()
 print(json.dumps({"done": src.done, "advances": src.advances, "success": verdict.success, "details": verdict.details,
                   "t_s": sitl.clock(), "sync_misses": ls.sync_misses, "events": src.planner.events,
-                  "replans": bridge.replans}, default=str))
+                  "replans": bridge.replans,
+                  "thrust_error": float(np.abs(applied[1:] - sent[1 : len(applied)]).max())}, default=str))
 """
 
 
 @pytest.mark.slow
 def test_the_shipped_bundle_completes_a_grasp_over_the_wire_in_lockstep():
+    """The whole chain with the shipped bundle, thrusters by passthrough. The policy is sensitive
+    (pilot input's mixer round trip, or starting 1 s later, flips this trial's outcome); if it
+    fails after planner work, compare `aquawam eval --policy aquawam --tasks "pick red shallow"
+    --trials 1` (in process) to tell the wire from the planner."""
     res = subprocess.run([sys.executable, "-c", SLOW_SCRIPT, TASK, str(ROOT / "models" / "aquawam-v1")], cwd=ROOT,
                          capture_output=True, text=True, timeout=900)
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert out["done"] and out["advances"] and out["success"], out
     assert out["sync_misses"] == 0 and out["events"]["grasp_closures"] >= 1 and out["replans"] >= 1
+    assert out["thrust_error"] < 0.0013  # the planner's thrust reached the physics to the µs
