@@ -22,18 +22,24 @@ from .layout import DT_S
 
 
 def rotvec_to_matrix(rv: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation vectors (..., 3) → matrices (..., 3, 3)."""
+    """Rodrigues: rotation vectors (..., 3) → matrices (..., 3, 3), R = c I + (1 − c) k kᵀ + s [k]×."""
     rv = np.asarray(rv, np.float64)
-    theta = np.linalg.norm(rv, axis=-1, keepdims=True)
-    small = theta < 1e-9
-    k = np.where(small, 0.0, rv / np.where(small, 1.0, theta))
-    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
-    zero = np.zeros_like(kx)
-    kmat = np.stack([np.stack([zero, -kz, ky], -1), np.stack([kz, zero, -kx], -1),
-                     np.stack([-ky, kx, zero], -1)], -2)
-    th = theta[..., None]
-    eye = np.broadcast_to(np.eye(3), kmat.shape)
-    return eye + np.sin(th) * kmat + (1.0 - np.cos(th)) * (kmat @ kmat)
+    theta = np.sqrt(np.einsum("...i,...i->...", rv, rv))
+    safe = np.where(theta < 1e-12, 1.0, theta)
+    k = rv / safe[..., None]
+    c, s = np.cos(theta), np.sin(theta)
+    out = k[..., :, None] * k[..., None, :] * (1.0 - c)[..., None, None]
+    out[..., 0, 0] += c
+    out[..., 1, 1] += c
+    out[..., 2, 2] += c
+    sk = k * s[..., None]
+    out[..., 0, 1] -= sk[..., 2]
+    out[..., 0, 2] += sk[..., 1]
+    out[..., 1, 0] += sk[..., 2]
+    out[..., 1, 2] -= sk[..., 0]
+    out[..., 2, 0] -= sk[..., 1]
+    out[..., 2, 1] += sk[..., 0]
+    return out
 
 
 def matrix_to_rotvec(m: np.ndarray) -> np.ndarray:
@@ -72,27 +78,32 @@ def track_static_object(position_gripper_m: np.ndarray, rotvec_gripper_rad: np.n
     velocities, rates (B, H, 3): predicted ŝ_{t+1..t+H} velocity and angular-rate channels;
     gripper_in_body_m (3,): the gripper point in the body frame (the arm holds its pose);
     gripper_to_body (3, 3): R_bg. Writes out_position (B, H, 3) and, if given, out_rotvec (B, H, 3).
-    Each step integrates ṗ = −v − ω × p (midpoint rule) with the mean of the step's two rates.
+
+    Rigid-body kinematics, vectorised over candidates and steps: the hull's attitude relative to
+    now is R_k = exp([θ_k]×) with θ_k = Σ ω̄ dt (exact for turns about one axis, the grasp-scale
+    case: the hull is held level and turns only in yaw), its displacement x_k = Σ R(θ̄) v̄ dt in
+    today's body frame with each step's mean velocity and rate at its midpoint attitude, and the
+    object sits at R_kᵀ (p_0 − x_k) in the body frame.
     """
     r_bg = np.asarray(gripper_to_body, np.float64)
     lever = np.asarray(gripper_in_body_m, np.float64)
-    b, h = velocities.shape[:2]
-    p = np.broadcast_to(r_bg @ np.asarray(position_gripper_m, np.float64) + lever, (b, 3)).copy()
-    v_prev = np.broadcast_to(np.asarray(velocity_body_m_s, np.float64), (b, 3))
-    w_prev = np.broadcast_to(np.asarray(rate_body_rad_s, np.float64), (b, 3))
-    turned = np.zeros((b, 3))  # Σ ω dt: small over 2 s at grasp scale, composed exactly below
-    for k in range(h):
-        v_k = velocities[:, k].astype(np.float64)
-        w_k = rates[:, k].astype(np.float64)
-        v_m = 0.5 * (v_prev + v_k)
-        w_m = 0.5 * (w_prev + w_k)
-        p_mid = p - 0.5 * dt_s * (v_m + np.cross(w_m, p))  # midpoint: exact to O(dt³) per step
-        p -= dt_s * (v_m + np.cross(w_m, p_mid))
-        turned += dt_s * w_m
-        out_position[:, k] = (p - lever) @ r_bg  # R_bgᵀ (p − lever), row-wise
-        if out_rotvec is not None:
-            # R_obj_in_gripper(t+k) = R_bgᵀ R_turnᵀ R_bg R_rel(t): the hull turned by Σω dt under it.
-            r_turn = rotvec_to_matrix(turned)
-            r_rel0 = rotvec_to_matrix(np.asarray(rotvec_gripper_rad, np.float64))
-            out_rotvec[:, k] = matrix_to_rotvec(r_bg.T @ np.swapaxes(r_turn, -1, -2) @ r_bg @ r_rel0)
-        v_prev, w_prev = v_k, w_k
+    v = velocities.astype(np.float64)
+    w = rates.astype(np.float64)
+    v_prev = np.concatenate([np.broadcast_to(np.asarray(velocity_body_m_s, np.float64), (v.shape[0], 1, 3)),
+                             v[:, :-1]], axis=1)
+    w_prev = np.concatenate([np.broadcast_to(np.asarray(rate_body_rad_s, np.float64), (w.shape[0], 1, 3)),
+                             w[:, :-1]], axis=1)
+    v_m = 0.5 * (v + v_prev)
+    w_m = 0.5 * (w + w_prev) * dt_s  # the turn of each step
+    theta = np.cumsum(w_m, axis=1)
+    r_mid = rotvec_to_matrix(theta - 0.5 * w_m)
+    r_end = rotvec_to_matrix(theta)
+    x = np.cumsum((r_mid * v_m[..., None, :]).sum(axis=-1), axis=1) * dt_s
+    p0 = r_bg @ np.asarray(position_gripper_m, np.float64) + lever
+    p_b = (r_end * (p0 - x)[..., :, None]).sum(axis=-2)  # R_kᵀ (p_0 − x_k)
+    out_position[:] = (p_b - lever) @ r_bg  # R_bgᵀ (p − lever), row-wise
+    if out_rotvec is not None:
+        # R_obj_in_gripper(t+k) = R_bgᵀ R_kᵀ R_bg R_rel(t): the hull turned by R_k under it.
+        r_rel0 = rotvec_to_matrix(np.asarray(rotvec_gripper_rad, np.float64))
+        rel = r_bg.T @ np.swapaxes(r_end, -1, -2) @ (r_bg @ r_rel0)
+        out_rotvec[:] = matrix_to_rotvec(rel)

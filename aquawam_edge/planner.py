@@ -368,11 +368,12 @@ class Planner:
             return None
         a = self.pulses.build(delta, st[FULL.velocity], level, command[JOINT_TARGETS], self.trim_body, yaw_cmd)
         x = self.full.imagine(st, self._history, a)
-        if c.object_from_kinematics and np.isfinite(x).all():
-            fo = FULL
+        kin = c.object_from_kinematics and bool(np.isfinite(x).all())
+        fo = FULL
+        if kin:  # every candidate's object position (J_pulse); the rotation only for the chosen one
             track_static_object(st[fo.object_pos], st[fo.object_rot], st[fo.velocity], st[fo.angular_rate],
                                 x[:, :, fo.velocity], x[:, :, fo.angular_rate], self._lever, self._r_bg,
-                                x[:, :, fo.object_pos], x[:, :, fo.object_rot])
+                                x[:, :, fo.object_pos])
         t1 = time.perf_counter()
         if not self._output_ok(x):
             return None
@@ -380,6 +381,11 @@ class Planner:
         best = int(np.argmin(scores))
         self._future[:] = x[best]
         self._plan[:] = a[best]
+        if kin:
+            f = self._future[None]
+            track_static_object(st[fo.object_pos], st[fo.object_rot], st[fo.velocity], st[fo.angular_rate],
+                                f[:, :, fo.velocity], f[:, :, fo.angular_rate], self._lever, self._r_bg,
+                                f[:, :, fo.object_pos], f[:, :, fo.object_rot])
         self._gripper(command, level, yaw_cmd, yaw_err)
         t2 = time.perf_counter()
         return (t1 - t) * 1e3, 0.0, (t2 - t1) * 1e3
