@@ -30,9 +30,10 @@ ROOT = Path(__file__).resolve().parents[1]
 SETTLE_S = 0.5
 
 
-def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, limit_s: float) -> dict:
+def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, limit_s: float | None = None) -> dict:
     """Fly ``task`` #``trial`` through the real-time SITL; ``kind``: "goto" (waypoints) or "grasp"
-    (the task program with the arm and the object on the wire)."""
+    (the task program with the arm and the object on the wire); ``limit_s``: wall seconds at most
+    (None: the trial's episode length, where the judge stops looking)."""
     from aquawam_edge.run_cli import build_program_source, build_source
     from benchmarks.eval_tasks import plot_trace
     from firmware_bridge.bridge import ARM_TELEMETRY_RATES_HZ, Bridge, BridgeConfig
@@ -44,6 +45,7 @@ def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, l
     from sim.tasks.worlds import trial_spec
 
     spec = trial_spec(task, trial)
+    limit_s = spec.episode_s if limit_s is None else limit_s
     if kind == "goto":
         source = build_source(bundle, [g.position_ned_m for g in spec.subgoals], spec.subgoals[0].rule.v_max_m_s)
         config, done = BridgeConfig(), (lambda: source.goal.done)
@@ -101,7 +103,7 @@ def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, l
         report["waypoints_reached"] = source.goal.index
     else:
         report["program_done"] = source.done
-        report["advances"] = source.advances
+        report["advances"] = [(round(t - t0, 2), i) for t, i in source.advances]  # s since the flight began
         report["planner_events"] = source.planner.events
     return report
 
@@ -111,7 +113,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--goto", default="goto charge station", help="goto task flown over MAVLink")
     p.add_argument("--grasp", default="pick red shallow", help="grasp task flown over MAVLink")
     p.add_argument("--trial", type=int, default=0)
-    p.add_argument("--limit", type=float, default=120.0, help="wall seconds per flight at most")
+    p.add_argument("--limit", type=float, default=None,
+                   help="wall seconds per flight at most (default: the trial's episode length, 180 s)")
     p.add_argument("--out", type=Path, default=Path("out") / "demo")
 
 
