@@ -67,6 +67,9 @@ class PlannerConfig:
     #: with the jaws aligned: |heading error| below close_yaw_rad (the law's 0.2 rad) when known.
     close_rest_m_s: float = 0.01
     close_yaw_rad: float = 0.2
+    #: The predicted offset at the closing step must lie within this fraction of the window (room for
+    #: the predictor's own millimetres), and the measured offset now within the whole window.
+    close_margin: float = 0.75
     alpha_floor: float = 0.25
     blind_speed_max_m_s: float = 0.15
     attitude_limit_rad: float = 0.35
@@ -425,7 +428,11 @@ class Planner:
         # within it (object offset in the gripper frame, aligned with the heading frame at the ready pose).
         off = self._future[:K, FULL.object_pos].astype(np.float64)
         wx, wy, wd = self.config.close_window_m
-        inside = (np.abs(off[:, 0]) < wx) & (np.abs(off[:, 1]) < wy) & (np.linalg.norm(off, axis=1) < wd)
+        m = self.config.close_margin
+        now = self._state[FULL.object_pos].astype(np.float64)
+        if not (abs(now[0]) < wx and abs(now[1]) < wy and np.linalg.norm(now) < wd):
+            return
+        inside = (np.abs(off[:, 0]) < m * wx) & (np.abs(off[:, 1]) < m * wy) & (np.linalg.norm(off, axis=1) < wd)
         rest = np.linalg.norm(self._future[:K, FULL.velocity], axis=1) < self.config.close_rest_m_s
         aligned = yaw_err is None or abs(yaw_err) < self.config.close_yaw_rad
         hit = np.flatnonzero((p >= self.config.grasp_p) & inside & rest & aligned)
