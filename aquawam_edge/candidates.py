@@ -187,6 +187,10 @@ class PulseConfig:
     level_rate_gain: float = 0.2
     trim_steps: tuple[float, ...] = (0.05, 0.15)
     trim_max: float = 0.6
+    #: Tie-break toward the smaller trim, (m/s)² per unit² of trim: in contact (jaws on the object
+    #: or the seabed) every heavier push "keeps the hull at rest" equally well, and an unbroken tie
+    #: walked the heave trim to 0.4–0.5, pressing the jaws down and pitching the hull ~20°.
+    trim_weight: float = 1e-4
     #: Heading hold within reach: the jaws stay aligned with the object (yaw error from the task
     #: program, folded by the object's symmetry); like levelling, attitude keeping, not positioning.
     heading_gain: float = 0.6

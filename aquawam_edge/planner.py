@@ -396,8 +396,9 @@ class Planner:
     def _trim_decision(self, command: np.ndarray, level: np.ndarray, yaw_cmd: float = 0.0) -> bool:
         """Move the station-keeping trim (candidates.PulseConfig) to the variant under which the hull,
         started at rest in the present state, is predicted to stay most at rest (mean ‖v̂‖² over the
-        last n_end steps). From rest, so the hull's present glide does not bias the trim toward
-        braking it; the same history keeps the disturbance token. False on a non-finite prediction."""
+        last n_end steps, plus PulseConfig.trim_weight ‖trim‖²). From rest, so the hull's present
+        glide does not bias the trim toward braking it; the same history keeps the disturbance
+        token. False on a non-finite prediction."""
         rest = self._rest
         rest[:] = self._state
         rest[FULL.velocity] = 0.0
@@ -407,7 +408,8 @@ class Planner:
         if not self._output_ok(x):
             return False
         v = x[:, -self.config.pulse_score.n_end:, FULL.velocity]
-        self.trim_body[:] = self.pulses.trims[int(np.argmin(np.square(v).sum(axis=2).mean(axis=1)))]
+        score = np.square(v).sum(axis=2).mean(axis=1) + self.config.pulse.trim_weight * np.square(self.pulses.trims).sum(axis=1)
+        self.trim_body[:] = self.pulses.trims[int(np.argmin(score))]
         return True
 
     def _gripper(self, command: np.ndarray, level: np.ndarray, yaw_cmd: float = 0.0,

@@ -172,3 +172,25 @@ def test_a_non_finite_heading_error_is_rejected():
     w = ToyWorld()
     d = _planner(w).decide(w.observe((0.1, 0.0, 0.0), goal_yaw_error_rad=float("nan")))
     assert d.mode == "rejected" and "heading" in d.reason
+
+
+class _Pinned(ToyPredictor):
+    """The hull pinned (jaws resting on the object): no candidate moves it, whatever the push."""
+
+    def imagine(self, state, history, actions):
+        out = super().imagine(state, history, actions)
+        out[..., FULL.velocity] = 0.0
+        out[..., FULL.angular_rate] = 0.0
+        return out
+
+
+def test_in_contact_the_trim_does_not_walk_into_a_harder_push():
+    s = rest_state()
+    s[FULL.object_pos] = (0.0, 0.0, 0.02)
+    w = ToyWorld(s)
+    p = Planner(ToyPredictor(19), _Pinned(35), play_library(), FakeEstimator(lambda: w.state[FULL.velocity]),
+                FakeOutcome(), PlannerConfig(grasp_p=1.0))
+    p.trim_body[:] = (0.0, 0.0, 0.3)
+    for _ in range(3):
+        p.decide(w.observe(object_visible=True))
+    assert abs(p.trim_body[2]) <= 0.15 and np.abs(p.trim_body[:2]).max() == 0.0
