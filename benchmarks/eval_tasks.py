@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from aquawam_edge.atomic import atomic_write, atomic_write_text
-from sim.tasks.judges import JUDGES, get_judge
+from sim.tasks.judges import JUDGES, get_judge, grasp_attempts
 from sim.tasks.metrics import format_table, summary
 from sim.tasks.records import RecordStore, TrialRecord, make_record, trajectory_name
 from sim.tasks.registry import select_tasks
@@ -107,6 +107,21 @@ def records_for(store: RecordStore, plan: list[tuple[str, int]], judge: str) -> 
     return [r for r in recs if r.key in keys]
 
 
+def grasp_breakdown(store: RecordStore, records: list[TrialRecord]) -> dict[str, int]:
+    """Why grasp trials failed, from each trial's first closing (judges.grasp_attempts): never
+    closed, closed outside the window, closed inside it but not held; and the successes."""
+    out = {"success": 0, "never_closed": 0, "outside_window": 0, "not_held": 0}
+    for r in records:
+        if r.family != "grasping":
+            continue
+        if r.success:
+            out["success"] += 1
+            continue
+        first = next(iter(grasp_attempts(store.trajectory(r))), None)
+        out["never_closed" if first is None else "outside_window" if not first["in_window"] else "not_held"] += 1
+    return out
+
+
 def trace_plot(store: RecordStore, record: TrialRecord, path: Path) -> Path:
     """Top view of the path, speed and commands of one recorded trial (like the paper's Figure 4)."""
     spec = trial_spec(record.task, record.trial, record.perturbation, record.dvl_dropout)
@@ -176,10 +191,13 @@ def run(args: argparse.Namespace) -> int:
     recs = records_for(store, plan, args.judge)
     print(format_table(recs, args.policy))
     print(f"judge {args.judge}; records in {folder}")
+    grasp = grasp_breakdown(store, recs) if any(r.family == "grasping" for r in recs) else None
+    if grasp:
+        print("grasp trials: " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in grasp.items()))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         doc = {"summary": {**summary(recs), "policy": args.policy, "judge": args.judge,
-                           "perturbation": args.perturb, "dvl_dropout": args.dvl_dropout},
+                           "perturbation": args.perturb, "dvl_dropout": args.dvl_dropout, "grasp_breakdown": grasp},
                "trials": [asdict(r) for r in recs]}
         atomic_write_text(args.json, json.dumps(doc, indent=1) + "\n")
         print(f"wrote {args.json}")

@@ -66,3 +66,20 @@ def test_expert_one_trial_per_task(tmp_path):
     assert len(recs) == 20
     rows = family_rows(recs)
     assert all(row.successes == row.trials for row in rows.values()), rows
+
+
+def test_grasp_breakdown_sorts_every_grasp_trial(tmp_path):
+    from benchmarks.eval_tasks import grasp_breakdown
+    from sim.tasks.judges import grasp_attempts
+
+    plan = [("pick red factory", 0), ("goto charge station", 0)]
+    ok = records_for(evaluate("expert", plan, tmp_path / "expert", progress=False), plan, "official")
+    store = evaluate("law-p", plan[:1], tmp_path / "lawp", progress=False)  # the P-only law: fails
+    bad = records_for(store, plan[:1], "official")
+    assert grasp_breakdown(RecordStore(tmp_path / "expert"), ok) == {"success": 1, "never_closed": 0,
+                                                                      "outside_window": 0, "not_held": 0}
+    b = grasp_breakdown(store, bad)
+    assert sum(b.values()) == 1 and b["success"] == 0 and not bad[0].success
+    first = next(iter(grasp_attempts(store.trajectory(bad[0]))), None)
+    want = "never_closed" if first is None else "outside_window" if not first["in_window"] else "not_held"
+    assert b[want] == 1
