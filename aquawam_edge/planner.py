@@ -76,7 +76,7 @@ class PlannerConfig:
     predicted_speed_limit_m_s: float = 3.0
     #: The gripper point (TCP) in the body frame with the arm in its ready pose, m: the lever arm
     #: of the hull's rotation in :func:`kinematics.track_static_object` (the simulator's vehicle:
-    #: tests/test_kinematics.py checks it against the MJCF).
+    #: tests/test_runtime_reach.py checks it against the MJCF).
     gripper_in_body_m: tuple[float, float, float] = (0.364, 0.0, 0.362)
     #: Within reach, the object's imagined pose comes from the hull's imagined motion (a resting
     #: object does not move in the world), not from the network's object channels.
@@ -408,7 +408,8 @@ class Planner:
         if not self._output_ok(x):
             return False
         v = x[:, -self.config.pulse_score.n_end:, FULL.velocity]
-        score = np.square(v).sum(axis=2).mean(axis=1) + self.config.pulse.trim_weight * np.square(self.pulses.trims).sum(axis=1)
+        still = np.square(v).sum(axis=2).mean(axis=1)
+        score = still + self.config.pulse.trim_weight * np.square(self.pulses.trims).sum(axis=1)
         self.trim_body[:] = self.pulses.trims[int(np.argmin(score))]
         return True
 

@@ -47,7 +47,8 @@ class ScoreConfig:
 def J(states: np.ndarray, actions: np.ndarray, goal_velocity_body_m_s: np.ndarray,
       config: ScoreConfig = ScoreConfig(), out: np.ndarray | None = None,
       goal_yaw_rate_rad_s: float = 0.0) -> np.ndarray:
-    """Eq. 3: λ_g Σ_k ‖v̂_{t+k} − v_g‖ + λ_u Σ_k ‖a_{t+k}‖² + λ_s [max_k ‖v̂_{t+k}‖ − v_max]_+ + λ_ω Σ_k ‖ω̂_{t+k} − ω_g‖.
+    """Eq. 3: λ_g Σ_k ‖v̂_{t+k} − v_g‖ + λ_u Σ_k ‖a_{t+k}‖² + λ_s [max_k ‖v̂_{t+k}‖ − v_max]_+
+    + λ_ω Σ_k ‖ω̂_{t+k} − ω_g‖.
 
     states: (B, H, S) predicted ŝ_{t+1..t+H} (S = 19 or 35); actions: (B, H, 13) a_{t..t+H-1};
     goal_velocity_body_m_s: v_g (3,) body frame. Returns (B,).
