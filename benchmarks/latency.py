@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from aquawam_edge.atomic import atomic_write_text
 from aquawam_edge.layout import (COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, FULL, HISTORY, READY_POSE, VEHICLE, H, K,
                                  neutral_command)
 from benchmarks.machine import machine_info, matmul_peak_gflops, predictor_flops
@@ -298,9 +299,7 @@ def run(args: argparse.Namespace) -> int:
     print(table(doc))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_suffix(args.json.suffix + ".tmp")
-        tmp.write_text(json.dumps(doc, indent=1))
-        tmp.replace(args.json)
+        atomic_write_text(args.json, json.dumps(doc, indent=1))
         print(f"wrote {args.json}")
     if args.guard and not doc["guard"]["ok"]:
         print("aquawam bench: onnxruntime is slower than torch eager for imagine at B=128 in this run", file=sys.stderr)

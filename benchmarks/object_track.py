@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from aquawam_edge import layout as L
+from aquawam_edge.atomic import atomic_write_text
 from aquawam_edge.bundle import load_bundle
 from aquawam_edge.imagination import networks_from_bundle
 from aquawam_edge.kinematics import track_static_object
@@ -68,7 +69,8 @@ def main(argv=None) -> int:
     for k, v in res.items():
         print(f"{k:32s} n={v['n']:5d}  median {100 * v['median_m']:.2f} cm  p90 {100 * v['p90_m']:.2f} cm")
     if args.json:
-        args.json.write_text(json.dumps(res, indent=1) + "\n")
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(args.json, json.dumps(res, indent=1) + "\n")
     return 0
 
 
