@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import time
 
 os.environ["MAVLINK20"] = "1"
 
@@ -11,16 +10,8 @@ from pymavlink import mavutil  # noqa: E402
 
 from firmware_bridge import ardusub as A  # noqa: E402
 from firmware_bridge.link import Link, LinkConfig  # noqa: E402
+from tests.fakes.mavlink import recv_until  # noqa: E402
 from tests.fakes.sitl import ThreadedSitl  # noqa: E402
-
-
-def _recv(conn, kind: str, predicate=lambda m: True, timeout_s: float = 3.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        m = conn.recv_match(type=kind, blocking=True, timeout=0.2)
-        if m is not None and predicate(m):
-            return m
-    return None
 
 
 def test_pymavlink_mode_table_agrees_with_ours():
@@ -37,11 +28,11 @@ def test_ground_station_on_its_port_sees_a_submarine_arms_and_drives():
             assert gcs.flightmode == "MANUAL" and hb.get_srcSystem() == 1
             gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             gcs.arducopter_arm()
-            assert _recv(gcs, "HEARTBEAT", lambda m: m.base_mode & 0x80 and m.get_srcSystem() == 1) is not None
+            assert recv_until(gcs, "HEARTBEAT", lambda m: m.base_mode & 0x80 and m.get_srcSystem() == 1) is not None
             moving = None
             for _ in range(30):
                 gcs.mav.manual_control_send(1, 1000, 0, 500, 0, 0)
-                moving = _recv(gcs, "SERVO_OUTPUT_RAW", lambda m: m.servo1_raw != 1500, timeout_s=0.2)
+                moving = recv_until(gcs, "SERVO_OUTPUT_RAW", lambda m: m.servo1_raw != 1500, timeout_s=0.2)
                 if moving:
                     break
             assert moving is not None and sitl.emulator.body_command()[0] == 0.5

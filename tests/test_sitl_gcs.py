@@ -5,7 +5,6 @@ STATUSTEXT reaches it through the SITL, as through BlueOS's router."""
 from __future__ import annotations
 
 import os
-import threading
 import time
 
 os.environ["MAVLINK20"] = "1"
@@ -14,61 +13,45 @@ from pymavlink import mavutil  # noqa: E402
 
 from firmware_bridge import ardusub as A  # noqa: E402
 from firmware_bridge.link import Link, LinkConfig  # noqa: E402
-from sim.sitl_server import Sitl, SitlConfig  # noqa: E402
-from tests.fakes.sitl_world import CALM  # noqa: E402
-
-
-def _recv(conn, kind, predicate=lambda m: True, timeout_s: float = 3.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        m = conn.recv_match(type=kind, blocking=True, timeout=0.2)
-        if m is not None and predicate(m):
-            return m
-    return None
+from tests.fakes.mavlink import recv_until  # noqa: E402
+from tests.fakes.sitl_world import serving  # noqa: E402
 
 
 def test_ground_station_sees_a_submarine_arms_and_drives_the_realtime_sitl():
     gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, dialect="ardupilotmega")
     port = gcs.port.getsockname()[1]
-    sitl = Sitl(SitlConfig(gcs_peer=("127.0.0.1", port), companion_bind=("127.0.0.1", 0),
-                           dvl_bind=("127.0.0.1", 0), episode=CALM))
-    stop = threading.Event()
-    server = threading.Thread(target=sitl.serve, kwargs={"duration_s": 30.0, "should_stop": stop.is_set}, daemon=True)
-    server.start()
     try:
-        hb = gcs.wait_heartbeat(timeout=5)
-        assert hb is not None and hb.get_srcSystem() == 1
-        assert hb.type == mavutil.mavlink.MAV_TYPE_SUBMARINE
-        assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
-        assert gcs.flightmode == "MANUAL" and hb.base_mode & A.BASE_MODE_ALWAYS == A.BASE_MODE_ALWAYS
-        for kind in ("ATTITUDE", "SCALED_IMU2", "SCALED_PRESSURE2", "DISTANCE_SENSOR", "LOCAL_POSITION_NED",
-                     "VFR_HUD", "SERVO_OUTPUT_RAW", "SYS_STATUS"):
-            assert _recv(gcs, kind) is not None, kind
-        depth = A.pressure_hpa_to_depth_m(_recv(gcs, "SCALED_PRESSURE2").press_abs)
-        assert abs(depth - 5.0) < 0.2
-        gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        gcs.arducopter_arm()
-        assert _recv(gcs, "HEARTBEAT", lambda m: m.base_mode & 0x80 and m.get_srcSystem() == 1) is not None
-        t_end = time.monotonic() + 3.0
-        while time.monotonic() < t_end:  # full forward stick at 10 Hz (also the GCS's heartbeat)
-            gcs.mav.manual_control_send(1, 1000, 0, 500, 0, 0)
-            time.sleep(0.1)
-        # the stream is read in order: the first frames with the thrusters moving, then the hull
-        assert _recv(gcs, "SERVO_OUTPUT_RAW", lambda m: m.servo1_raw < 1500 < m.servo3_raw) is not None  # M1 −, M3 +
-        assert _recv(gcs, "LOCAL_POSITION_NED", lambda m: m.vx > 0.03) is not None
-        assert sitl.env.truth().velocity_body_m_s[0] > 0.03 and sitl.emulator.armed
-        # the companion, on its own port, says something; the ground station hears it
-        host, cport = sitl.companion.address
-        link = Link(LinkConfig(f"udpout:{host}:{cport}", heartbeat_timeout_s=5))
-        try:
-            link.wait_heartbeat()
-            link.send_statustext("AQW hello from the companion")
-            text = _recv(gcs, "STATUSTEXT", lambda m: "hello" in m.text)
-            assert text is not None and text.get_srcSystem() == 255 and text.get_srcComponent() == 191
-        finally:
-            link.close()
+        with serving(30.0, gcs_peer=("127.0.0.1", port)) as sitl:
+            hb = gcs.wait_heartbeat(timeout=5)
+            assert hb is not None and hb.get_srcSystem() == 1
+            assert hb.type == mavutil.mavlink.MAV_TYPE_SUBMARINE
+            assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+            assert gcs.flightmode == "MANUAL" and hb.base_mode & A.BASE_MODE_ALWAYS == A.BASE_MODE_ALWAYS
+            for kind in ("ATTITUDE", "SCALED_IMU2", "SCALED_PRESSURE2", "DISTANCE_SENSOR", "LOCAL_POSITION_NED",
+                         "VFR_HUD", "SERVO_OUTPUT_RAW", "SYS_STATUS"):
+                assert recv_until(gcs, kind) is not None, kind
+            depth = A.pressure_hpa_to_depth_m(recv_until(gcs, "SCALED_PRESSURE2").press_abs)
+            assert abs(depth - 5.0) < 0.2
+            gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            gcs.arducopter_arm()
+            assert recv_until(gcs, "HEARTBEAT", lambda m: m.base_mode & 0x80 and m.get_srcSystem() == 1) is not None
+            t_end = time.monotonic() + 3.0
+            while time.monotonic() < t_end:  # full forward stick at 10 Hz (also the GCS's heartbeat)
+                gcs.mav.manual_control_send(1, 1000, 0, 500, 0, 0)
+                time.sleep(0.1)
+            # the stream is read in order: the first frames with the thrusters moving, then the hull
+            assert recv_until(gcs, "SERVO_OUTPUT_RAW", lambda m: m.servo1_raw < 1500 < m.servo3_raw) is not None  # M1 −, M3 +
+            assert recv_until(gcs, "LOCAL_POSITION_NED", lambda m: m.vx > 0.03) is not None
+            assert sitl.env.truth().velocity_body_m_s[0] > 0.03 and sitl.emulator.armed
+            # the companion, on its own port, says something; the ground station hears it
+            host, cport = sitl.companion.address
+            link = Link(LinkConfig(f"udpout:{host}:{cport}", heartbeat_timeout_s=5))
+            try:
+                link.wait_heartbeat()
+                link.send_statustext("AQW hello from the companion")
+                text = recv_until(gcs, "STATUSTEXT", lambda m: "hello" in m.text)
+                assert text is not None and text.get_srcSystem() == 255 and text.get_srcComponent() == 191
+            finally:
+                link.close()
     finally:
-        stop.set()
-        server.join(timeout=5)
-        sitl.close()
         gcs.close()

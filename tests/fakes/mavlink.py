@@ -72,3 +72,16 @@ def random_frames(rng: np.random.Generator, good: list[bytes], n: int) -> list[b
             pre = rng.integers(0, 256, int(rng.integers(0, 20)), dtype=np.uint8).tobytes()
             out.append(pre + bytes(g) + bytes([0xFD, 0, 0, 0, 0, 1, 1, 0, 0, 0]))
     return out
+
+
+def recv_until(conn, kind: str, predicate=lambda m: True, timeout_s: float = 3.0):
+    """The first ``kind`` message on a pymavlink connection that satisfies ``predicate``, or None
+    after ``timeout_s`` (polling in 0.2 s waits, as a ground station reads)."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        m = conn.recv_match(type=kind, blocking=True, timeout=0.2)
+        if m is not None and predicate(m):
+            return m
+    return None

@@ -3,6 +3,10 @@ it on the SITL's clock (``_make(**overrides)`` style)."""
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 from firmware_bridge.bridge import Bridge, BridgeConfig
 from firmware_bridge.link import Link, LinkConfig
 from firmware_bridge.telemetry import DvlClient, DvlReconnect
@@ -18,6 +22,23 @@ def make_sitl(**overrides) -> Sitl:
               episode=CALM)
     kw.update(overrides)
     return Sitl(SitlConfig(**kw))
+
+
+@contextmanager
+def serving(duration_s: float, **overrides) -> Iterator[Sitl]:
+    """A real-time SITL (``make_sitl(lockstep=False, **overrides)``) served from a background thread
+    for at most ``duration_s``; stopped, joined and closed on exit."""
+    sitl = make_sitl(lockstep=False, **overrides)
+    stop = threading.Event()
+    server = threading.Thread(target=sitl.serve, kwargs={"duration_s": duration_s, "should_stop": stop.is_set},
+                              daemon=True)
+    server.start()
+    try:
+        yield sitl
+    finally:
+        stop.set()
+        server.join(timeout=5)
+        sitl.close()
 
 
 def make_bridge(sitl: Sitl, source, url: str | None = None, dvl: bool = True,

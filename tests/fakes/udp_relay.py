@@ -34,29 +34,28 @@ class UdpRelay:
 
     def pump(self) -> None:
         """Forward whatever is waiting, both ways (non-blocking)."""
-        while True:
-            try:
-                data, addr = self.front.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except ConnectionRefusedError:
-                continue
+        for data, addr in self._waiting(self.front):
             self.up_in += 1
             self.client = addr
             if not self.cut:
                 self._send(self.back, data, self.upstream)
                 self.up_out += 1
-        while True:
-            try:
-                data, _ = self.back.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except ConnectionRefusedError:
-                continue
+        for data, _ in self._waiting(self.back):
             self.down_in += 1
             if not self.cut and self.client is not None:
                 self._send(self.front, data, self.client)
                 self.down_out += 1
+
+    @staticmethod
+    def _waiting(sock: socket.socket):
+        """Every datagram already queued on the non-blocking ``sock`` (an ICMP refusal is skipped)."""
+        while True:
+            try:
+                yield sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except ConnectionRefusedError:
+                continue
 
     @staticmethod
     def _send(sock: socket.socket, data: bytes, addr: tuple[str, int]) -> None:
