@@ -170,10 +170,9 @@ class PulseConfig:
 
     trim_steps / trim_max: the trim is the constant translational body thrust (surge, sway, heave)
     under which the hull stays at rest against the current and its own net buoyancy. The paper's
-    hold issues none; this vehicle's thrusters hold a 7–15 cm/s current only with a steady 0.3–0.6
-    command, more than a ≤ 0.4, ≤ 0.4-s pulse per half second delivers, so without a trim every
-    pulse loses to the drift (measured: the hull slid 2 cm per 2 s away from the object while
-    pulsing into the current at 0.36). Hold, coasts and pulses all sit on the trim; each decision
+    hold issues none; against the benchmark's currents (up to 15 cm/s) a ≤ 0.4, ≤ 0.4-s pulse per
+    half second does not hold this hull, so without a trim the pulses lose to the drift
+    (``python -m benchmarks.pulse_trace "pick pipe0 shallow" 0 --no-trim`` never closes). Hold, coasts and pulses all sit on the trim; each decision
     first imagines the trim moved by ± each step on each axis, from the present state brought to
     rest, and keeps the variant under which the hull stays most at rest (the planner's
     ``_trim_decision``). With trim_steps = () the set is exactly the paper's.
@@ -188,8 +187,9 @@ class PulseConfig:
     trim_steps: tuple[float, ...] = (0.05, 0.15)
     trim_max: float = 0.6
     #: Tie-break toward the smaller trim, (m/s)² per unit² of trim: in contact (jaws on the object
-    #: or the seabed) every heavier push "keeps the hull at rest" equally well, and an unbroken tie
-    #: walked the heave trim to 0.4–0.5, pressing the jaws down and pitching the hull ~20°.
+    #: or the seabed) every heavier push "keeps the hull at rest" about equally well. It does not
+    #: cure every such case: in "pick red shallow" #12 the heave trim still reaches 0.45 and the
+    #: hull sits pitched ~18° (``benchmarks.pulse_trace``).
     trim_weight: float = 1e-4
     #: Heading hold within reach: the jaws stay aligned with the object (yaw error from the task
     #: program, folded by the object's symmetry); like levelling, attitude keeping, not positioning.

@@ -2,9 +2,9 @@
 
 Within reach the planner needs the object's offset from the gripper to a few millimetres over 2 s.
 The full-state predictor learns the hull's own velocity well (≈ 1 cm/s RMSE over 2 s), but its
-object channels are a second, much harder output: near the object they drift 5–20 cm in 2 s even
-when the hull holds still (measured on the shipped bundle, `runs/dev/pulsedbg.py` in the notes of
-issue 5). An object that rests on the seabed does not move in the world, so its pose in the
+object channels are a second, much harder output: on recorded approaches within 10 cm they put
+the object 4.4 cm (median) from where it is after 2 s, against 1.1 cm for this module on the same
+network's predicted motion (``python -m benchmarks.object_track``). An object that rests on the seabed does not move in the world, so its pose in the
 gripper frame is a rigid-body function of the hull's motion alone: in the body frame
 ṗ = −v − ω × p, ṙ_rel = −ω (rotation of the hull under a fixed object). :func:`track_static_object`
 integrates exactly that along every candidate's predicted velocities and rates — the learned
