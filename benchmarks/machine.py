@@ -77,10 +77,13 @@ def matmul_peak_gflops(threads: int, size: int = 2048, reps: int = 5) -> dict[st
 def predictor_flops(path: Path, batch: int, calls: int) -> dict[str, float] | None:
     """FLOPs (a multiply-add = 2) of one imagine() at ``batch`` from the graph's weight shapes.
 
-    per_candidate: the Linear layers of f_nom and f_res, ``calls`` chained calls each, at ``batch`` rows
-    (the token's part of f_res's first layer included: the graph computes it per row); token: the
-    history encoder E_φ once (embedding over 16 steps, the GRU's input and recurrent products, the head).
-    None without the ``onnx`` package.
+    per_candidate: the products each candidate row goes through, ``calls`` chained calls each, at
+    ``batch`` rows: in the paper's form the Linear layers of f_nom and f_res (the token's part of f_res's
+    first layer included: that graph computes it per row), in the inference form
+    (export/inference_form.py) its first, middle and last layers (the token's part computed once, the
+    last layers only for the learned channels); token: the history encoder E_φ once (embedding over 16
+    steps, the GRU's input and recurrent products, the head) and, in the inference form, the token's
+    first-layer product. None without the ``onnx`` package.
     """
     try:
         import onnx
@@ -88,8 +91,12 @@ def predictor_flops(path: Path, batch: int, calls: int) -> dict[str, float] | No
         return None
     model = onnx.load(str(path), load_external_data=False)
     shapes = {i.name: tuple(i.dims) for i in model.graph.initializer}
-    mlp = sum(r * c for n, (r, c) in ((n, s) for n, s in shapes.items() if len(s) == 2)
-              if n.startswith(("f_nom.", "f_res.")) and n.endswith(".weight"))
+    if "w1_nom" in shapes:
+        layers = ("w1_nom", "w1_res", "l2_nom.weight", "l2_res.weight", "w3_nom", "w3_res")
+        mlp = sum(shapes[n][0] * shapes[n][1] for n in layers)
+    else:
+        mlp = sum(r * c for n, (r, c) in ((n, s) for n, s in shapes.items() if len(s) == 2)
+                  if n.startswith(("f_nom.", "f_res.")) and n.endswith(".weight"))
     per_candidate = 2.0 * batch * calls * mlp
     token = 0.0
     for node in model.graph.node:
@@ -99,7 +106,7 @@ def predictor_flops(path: Path, batch: int, calls: int) -> dict[str, float] | No
         elif node.op_type == "MatMul" and node.input[1] in shapes and node.output[0].startswith("/encoder/"):
             rows, cols = shapes[node.input[1]]
             token += 2.0 * HISTORY * rows * cols
-    head = shapes.get("encoder.head.2.weight")
-    if head:
-        token += 2.0 * head[0] * head[1]
+    for name in ("encoder.head.2.weight", "w1_token"):
+        if name in shapes:
+            token += 2.0 * shapes[name][0] * shapes[name][1]
     return {"per_candidate": per_candidate, "token": token, "total": per_candidate + token}

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from aquawam_edge.layout import COMMAND_DIM
+
 
 def _initializers(path: Path) -> tuple[dict[str, np.ndarray], list]:
     import onnx
@@ -73,10 +75,20 @@ def _load_state(module, path: Path) -> None:
 
 
 def predictor_from_onnx(path: Path):
-    """export.models.Predictor with the graph's sizes and weights (eval mode)."""
+    """The torch module the graph was exported from, with the graph's sizes and weights (eval mode):
+    export.inference_form.InferencePredictor for a graph in the inference form (``w1_nom`` among its
+    initializers), else export.models.Predictor."""
+    inits, _ = _initializers(path)
+    if "w1_nom" in inits:
+        from export.inference_form import InferencePredictor
+
+        width = inits["w1_nom"].shape[1]
+        state_dim = inits["history_mean"].shape[0] - COMMAND_DIM
+        model = InferencePredictor(state_dim, width, inits["w1_token"].shape[0])
+        _load_state(model, path)
+        return model
     from export.models import Predictor, PredictorConfig
 
-    inits, _ = _initializers(path)
     width, n_in = inits["f_nom.0.weight"].shape
     state_dim = inits["state_mean"].shape[0]
     token = inits["f_res.0.weight"].shape[1] - n_in
@@ -84,6 +96,14 @@ def predictor_from_onnx(path: Path):
                                       use_token=token > 0))
     _load_state(model, path)
     return model
+
+
+def history_scale(model) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, std) of a history row [S+13] of either predictor form."""
+    if hasattr(model, "history_mean"):
+        return model.history_mean.numpy(), model.history_std.numpy()
+    return (np.concatenate([model.state_mean.numpy(), model.command_mean.numpy()]),
+            np.concatenate([model.state_std.numpy(), model.command_std.numpy()]))
 
 
 def outcome_from_onnx(path: Path):
@@ -104,7 +124,7 @@ class TorchPredictor:
 
         self._torch = torch
         self.model = model
-        self.state_dim = model.config.state_dim
+        self.state_dim = model.state_dim if hasattr(model, "state_dim") else model.config.state_dim
 
     def imagine(self, state: np.ndarray, history: np.ndarray, actions: np.ndarray) -> np.ndarray:
         t = self._torch
@@ -135,9 +155,7 @@ def parity(onnx_predictor, torch_predictor: TorchPredictor, batch: int = 16, see
 
     rng = np.random.default_rng(seed)
     s = onnx_predictor.state_dim
-    model = torch_predictor.model
-    mean = np.concatenate([model.state_mean.numpy(), model.command_mean.numpy()])
-    std = np.concatenate([model.state_std.numpy(), model.command_std.numpy()])
+    mean, std = history_scale(torch_predictor.model)
     hist = (mean + std * rng.standard_normal((HISTORY, s + COMMAND_DIM))).astype(np.float32)
     state = hist[-1, :s].copy()
     acts = (COMMAND_LOW + rng.uniform(size=(batch, H, COMMAND_DIM)) * (COMMAND_HIGH - COMMAND_LOW)).astype(np.float32)

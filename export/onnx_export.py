@@ -25,6 +25,7 @@ from aquawam_edge import layout as L
 from aquawam_edge.errors import AquawamError
 from aquawam_edge.sessions import CHECK_CONFIG, create_session, following_process
 from export.dataset import PLAY_KINDS, EpisodeSet, Windows
+from export.inference_form import InferencePredictor
 from export.models import AmortizedPolicy, OutcomeHead, Predictor, VelocityEstimator
 
 OPSET = 20
@@ -93,15 +94,22 @@ def export_predictor(model: Predictor, path: Path, *, fp16: bool = False, record
                      opset: int = OPSET, seed: int = 0) -> float:
     """predictor graph (state [1,S], history [1,16,S+13], actions [B,20,13]) → states [B,20,S].
 
-    fp16: f_nom and f_res in float16 (the batch-heavy part); E_φ, normalisation and IO stay
-    float32, so the runtime feeds the same arrays. Returns the worst parity error found.
+    The fp32 graph is the predictor's inference form (export/inference_form.py: the same function,
+    rearranged for a batch of candidates), checked here against ``model`` itself; a predictor
+    without a token keeps the paper's form. fp16: f_nom and f_res in float16 (the batch-heavy
+    part), in the paper's form; E_φ, normalisation and IO stay float32, so the runtime feeds the same
+    arrays. Returns the worst parity error found.
     """
     S = model.config.state_dim
     ref = model.eval()
-    graph = copy.deepcopy(ref)
     if fp16:
+        graph = copy.deepcopy(ref)
         graph.f_nom.half()
         graph.f_res.half()
+    elif ref.encoder is not None:
+        graph = InferencePredictor.from_predictor(ref)
+    else:
+        graph = ref
     rng = np.random.default_rng(seed)
     args = (torch.from_numpy(_random_state(ref, 1, rng)), torch.from_numpy(_random_history(ref, 1, S, rng)),
             torch.from_numpy(random_actions(3, rng)))
