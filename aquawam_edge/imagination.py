@@ -2,10 +2,14 @@
 grasp-outcome head. Each wraps a session from sessions.create_session, checks its graph contract once
 and feeds preallocated float32 buffers through io binding (DESIGN.md §8). A predictor may also run
 split at its disturbance token (graph_split.py): the token is then computed once per distinct history,
-so the two cruise rounds of one decision share it."""
+so the two cruise rounds of one decision share it. And a predictor may run a batch as shards on
+persistent threads (onnxruntime releases the GIL while it runs): one core per shard, one hand-over
+per imagine() instead of one per operator as with an intra-op pool."""
 
 from __future__ import annotations
 
+import os
+import threading
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -17,17 +21,71 @@ from .layout import COMMAND_DIM, FULL, HISTORY, VEHICLE, H, K
 from .sessions import ManagedSession, SessionConfig, create_session
 
 ESTIMATOR_HISTORY_DIM = VEHICLE.dim + COMMAND_DIM  # 32: vehicle state + command, velocity masked inside
+#: Predictor batch shards by default: two cores where there are two (README "Latency").
+DEFAULT_SHARDS = min(2, os.cpu_count() or 1)
+
+
+class ShardWorker:
+    """A persistent thread that runs one call at a time for the caller, who runs its own part meanwhile.
+
+    ``start(fn)`` hands ``fn`` over, ``join()`` waits for it and re-raises what it raised. The thread is
+    a daemon and sleeps between calls (no spinning: the machine is shared)."""
+
+    def __init__(self, name: str) -> None:
+        self._go, self._done = threading.Event(), threading.Event()
+        self._fn = None
+        self._error: BaseException | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while True:
+            self._go.wait()
+            self._go.clear()
+            if self._closed:
+                return
+            try:
+                self._fn()
+            except BaseException as exc:  # handed to the caller by join()
+                self._error = exc
+            self._done.set()
+
+    def start(self, fn) -> None:
+        if self._closed:
+            raise RuntimeError(f"{self._thread.name} is closed")
+        self._fn, self._error = fn, None
+        self._done.clear()
+        self._go.set()
+
+    def join(self) -> None:
+        self._done.wait()
+        if self._error is not None:
+            raise self._error
+
+    def close(self) -> None:
+        self._closed = True
+        self._go.set()
+        self._thread.join(timeout=1.0)
 
 
 class OnnxPredictor:
     """imagine(s_t, 𝓗_t, a) → ŝ_{t+1..t+H} with graph inputs state [1,S], history [1,16,S+13],
-    actions [B,20,13] and output states [B,20,S]; normalisation inside the graph, SI units."""
+    actions [B,20,13] and output states [B,20,S]; normalisation inside the graph, SI units.
 
-    def __init__(self, session: ManagedSession, state_dim: int, max_batch: int = 256) -> None:
+    shards: run a batch of at least ``shards · min_shard`` candidates as that many contiguous parts, the
+    first on the caller's thread and each other on its own ShardWorker (sessions with one intra-op
+    thread: each part on one core). Each candidate's rows are computed alone, so the states are the
+    same as in one run."""
+
+    def __init__(self, session: ManagedSession, state_dim: int, max_batch: int = 256, shards: int = 1,
+                 min_shard: int = 16) -> None:
         if state_dim not in (VEHICLE.dim, FULL.dim):
             raise ValueError(f"state_dim must be {VEHICLE.dim} or {FULL.dim}, got {state_dim}")
         if max_batch < 1:
             raise ValueError(f"max_batch must be >= 1, got {max_batch}")
+        if shards < 1 or min_shard < 1:
+            raise ValueError(f"shards and min_shard must be >= 1, got {shards}, {min_shard}")
         s = state_dim
         session.expect({"state": (1, s), "history": (1, HISTORY, s + COMMAND_DIM), "actions": (None, H, COMMAND_DIM)},
                        {"states": (None, H, s)})
@@ -38,8 +96,39 @@ class OnnxPredictor:
         self._history = np.zeros((1, HISTORY, s + COMMAND_DIM), np.float32)
         self._actions = np.zeros((max_batch, H, COMMAND_DIM), np.float32)
         self._out = np.zeros((max_batch, H, s), np.float32)
-        self._binding = session.session.io_binding()
         self.token_split: TokenSplit | None = None
+        self.min_shard = min_shard
+        self._workers = [ShardWorker(f"{session.name}-shard{i}") for i in range(1, shards)]
+        self._shard_bindings = [session.session.io_binding() for _ in range(shards)]
+
+    @property
+    def shards(self) -> int:
+        return 1 + len(self._workers)
+
+    def close(self) -> None:
+        """Stop the shard threads (imagine() then runs unsharded)."""
+        for w in self._workers:
+            w.close()
+        self._workers = []
+        self._shard_bindings = self._shard_bindings[:1]
+
+    def _run_sharded(self, session, bindings, bind, b: int) -> None:
+        """``bind(binding, lo, hi)`` then run, for each part [lo, hi) of the batch of ``b``."""
+        n = min(self.shards, max(1, b // self.min_shard))
+        if n == 1:
+            bind(bindings[0], 0, b)
+            session.run_with_iobinding(bindings[0])
+            return
+        edges = [round(i * b / n) for i in range(n + 1)]
+        for i in range(n):
+            bind(bindings[i], edges[i], edges[i + 1])
+        for w, binding in zip(self._workers[: n - 1], bindings[1:n]):
+            w.start(lambda binding=binding: session.run_with_iobinding(binding))
+        try:
+            session.run_with_iobinding(bindings[0])
+        finally:
+            for w in self._workers[: n - 1]:
+                w.join()
 
     def use_token_split(self, split: "TokenSplit", warmup_runs: int, warmup_batch: int) -> None:
         """Run as token graph + rollout graph from now on (same math: the full graph's cut, checked
@@ -49,7 +138,7 @@ class OnnxPredictor:
         self._token_out = [np.ascontiguousarray(x, np.float32) for x in tok.run(list(split.frontier), feeds)]
         self._token_binding = tok.io_binding()
         self._token_valid = False
-        self._rollout_binding = split.rollout.session.io_binding()
+        self._rollout_bindings = [split.rollout.session.io_binding() for _ in range(self.shards)]
         self.token_split = split
         split.rollout.ready = True
         b = min(warmup_batch, self.max_batch)
@@ -78,12 +167,14 @@ class OnnxPredictor:
         if self.token_split is not None:
             return self._imagine_split(history, acts, out)
         self._history[0] = history
-        bind = self._binding
-        bind.bind_cpu_input("state", self._state)
-        bind.bind_cpu_input("history", self._history)
-        bind.bind_cpu_input("actions", acts)
-        bind.bind_output("states", "cpu", 0, np.float32, list(out.shape), out.ctypes.data)
-        self.session.session.run_with_iobinding(bind)
+
+        def bind(binding, lo: int, hi: int) -> None:
+            binding.bind_cpu_input("state", self._state)
+            binding.bind_cpu_input("history", self._history)
+            binding.bind_cpu_input("actions", acts[lo:hi])
+            binding.bind_output("states", "cpu", 0, np.float32, [hi - lo, *out.shape[1:]], out[lo:hi].ctypes.data)
+
+        self._run_sharded(self.session.session, self._shard_bindings, bind, out.shape[0])
         return out
 
     def _imagine_split(self, history: np.ndarray, acts: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -97,13 +188,15 @@ class OnnxPredictor:
                 tb.bind_output(name, "cpu", 0, np.float32, list(buf.shape), buf.ctypes.data)
             split.token.session.run_with_iobinding(tb)
             self._token_valid = True
-        bind = self._rollout_binding
-        bind.bind_cpu_input("state", self._state)
-        for name, buf in zip(split.frontier, self._token_out):
-            bind.bind_cpu_input(name, buf)
-        bind.bind_cpu_input("actions", acts)
-        bind.bind_output("states", "cpu", 0, np.float32, list(out.shape), out.ctypes.data)
-        split.rollout.session.run_with_iobinding(bind)
+
+        def bind(binding, lo: int, hi: int) -> None:
+            binding.bind_cpu_input("state", self._state)
+            for name, buf in zip(split.frontier, self._token_out):
+                binding.bind_cpu_input(name, buf)
+            binding.bind_cpu_input("actions", acts[lo:hi])
+            binding.bind_output("states", "cpu", 0, np.float32, [hi - lo, *out.shape[1:]], out[lo:hi].ctypes.data)
+
+        self._run_sharded(split.rollout.session, self._rollout_bindings, bind, out.shape[0])
         return out
 
 
@@ -170,18 +263,20 @@ class Networks:
 
 
 def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_batch: int = 256,
-                         warmup_batch: int = 128, token_split: bool = True) -> Networks:
+                         warmup_batch: int = 128, token_split: bool = True,
+                         shards: int = DEFAULT_SHARDS) -> Networks:
     """Sessions for a verified bundle (aquawam_edge.bundle.Bundle: ``model_path(role, state_dim)``,
     ``candidates`` [N, 20, 13], ``manifest``), all through sessions.create_session.
 
     token_split: run each predictor cut at its token, so the token is computed once per decision
-    (falls back to the whole graph when the graph has no such cut)."""
+    (falls back to the whole graph when the graph has no such cut). shards: the predictors' batch
+    shards (OnnxPredictor), with config.intra_op_threads = 1 one core each."""
 
     def make(role: str, dim: int, free: int):
         return create_session(bundle.model_path(role, dim), config, name=f"{role}_{dim}", warmup_free_dim=free)
 
     def predictor(dim: int, free: int) -> OnnxPredictor:
-        pred = OnnxPredictor(make("predictor", dim, free), dim, max_batch)
+        pred = OnnxPredictor(make("predictor", dim, free), dim, max_batch, shards=shards)
         if token_split:
             split = token_split_sessions(Path(bundle.model_path("predictor", dim)).read_bytes(), config,
                                          f"predictor_{dim}")

@@ -63,7 +63,9 @@ class SessionConfig:
     providers: execution providers in priority order; ``None`` picks TensorRT → CUDA → CPU among
         those this onnxruntime build offers. CPU is always appended last (onnxruntime adds it anyway).
     intra_op_threads, inter_op_threads: sizes of the thread pools (the global pool when
-        ``global_thread_pool``); 0 lets onnxruntime choose.
+        ``global_thread_pool``); 0 lets onnxruntime choose. One by default: the predictors use the
+        other core by running their batch in shards (imagination.OnnxPredictor), which beats an
+        intra-op pool on this 2-core machine (README "Latency").
     global_thread_pool: one process-wide pool shared by all sessions (DESIGN.md §12: 9.0 ms against
         16.3 ms for a two-round decision with per-session spinning pools).
     allow_spinning: keep pool threads spinning between runs (off: the 2-core machine is shared).
@@ -74,7 +76,7 @@ class SessionConfig:
     """
 
     providers: tuple[str, ...] | None = None
-    intra_op_threads: int = 2
+    intra_op_threads: int = 1
     inter_op_threads: int = 1
     global_thread_pool: bool = True
     allow_spinning: bool = False

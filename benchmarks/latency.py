@@ -41,7 +41,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=int, default=200, help="timed runs per workload and framework (default 200)")
     p.add_argument("--warmup", type=int, default=20, help="untimed runs first (default 20)")
     p.add_argument("--quick", action="store_true", help=f"CI: {QUICK_RUNS} runs, {QUICK_WARMUP} warm-up")
-    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads = torch threads (default 2)")
+    p.add_argument("--threads", type=int, default=2,
+                   help="cores each framework gets: torch's threads, onnxruntime's shards (default 2)")
+    p.add_argument("--shards", type=int, default=None,
+                   help="run imagine()'s batch as this many shards on their own threads, one onnxruntime "
+                        "intra-op thread each (OnnxPredictor shards; default: --threads); 1 with --threads N "
+                        "uses an intra-op pool of N threads instead")
     p.add_argument("--batches", type=int, nargs="+", default=list(BATCHES), help="imagine() batch sizes")
     p.add_argument("--no-torch", action="store_true", help="skip the PyTorch eager column")
     p.add_argument("--no-token-split", action="store_true",
@@ -172,16 +177,21 @@ def run_benchmark(args: argparse.Namespace) -> dict:
     from aquawam_edge.sessions import SessionConfig, global_thread_pool_sizes
 
     runs, warmup = (QUICK_RUNS, QUICK_WARMUP) if args.quick else (args.runs, args.warmup)
-    if runs < 1 or warmup < 0 or args.threads < 1:
-        raise SystemExit(f"aquawam bench: need runs >= 1, warmup >= 0, threads >= 1; got {runs}, {warmup}, {args.threads}")
+    if args.shards is None:
+        args.shards = args.threads
+    if runs < 1 or warmup < 0 or args.threads < 1 or args.shards < 1:
+        raise SystemExit(f"aquawam bench: need runs >= 1, warmup >= 0, threads >= 1, shards >= 1; got {runs}, "
+                         f"{warmup}, {args.threads}, {args.shards}")
+    intra = 1 if args.shards > 1 else args.threads
     batches = sorted(set(args.batches) | {128})
     with tempfile.TemporaryDirectory(prefix="aquawam-bench-") as tmp:
         path, source = resolve_bundle(args.bundle, Path(tmp))
         machine = machine_info()
         peak = matmul_peak_gflops(args.threads, reps=3 if args.quick else 5)  # before any session exists
         bundle = load_bundle(path)
-        config = SessionConfig(intra_op_threads=args.threads, inter_op_threads=1)
-        nets = networks_from_bundle(bundle, config, max_batch=max(batches), token_split=not args.no_token_split)
+        config = SessionConfig(intra_op_threads=intra, inter_op_threads=1)
+        nets = networks_from_bundle(bundle, config, max_batch=max(batches), token_split=not args.no_token_split,
+                                    shards=args.shards)
         twins, torch_note, parity_errs = (None, "torch eager skipped (--no-torch)", {}) if args.no_torch else \
             _torch_networks(bundle, nets, args.threads)
         flops = {b: predictor_flops(bundle.model_path("predictor", VEHICLE.dim), b, H // K) for b in batches}
@@ -248,7 +258,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             "machine": machine,
             "providers": list(nets.vehicle.session.providers),
             "token_split": nets.vehicle.token_split is not None,
-            "threads": {"intra_op": args.threads, "inter_op": 1, "global_pool": list(global_thread_pool_sizes() or ()),
+            "threads": {"intra_op": intra, "inter_op": 1, "shards": args.shards, "global_pool": list(global_thread_pool_sizes() or ()),
                         "torch": args.threads if twins else None},
             "torch_eager": {"available": twins is not None, "note": torch_note, "parity_max_abs": parity_errs,
                             "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY")},
@@ -271,7 +281,7 @@ def table(doc: dict) -> str:
              f"torch {m['torch'] or 'not installed'}; load average {m.get('load_average_1min')} -> "
              f"{m.get('load_average_1min_end')}",
              f"providers {doc['providers']}; onnxruntime threads intra {th['intra_op']} inter {th['inter_op']} "
-             f"(global pool {th['global_pool']}); token split {doc['token_split']}; {doc['torch_eager']['note']}",
+             f"(global pool {th['global_pool']}), {th.get('shards', 1)} shard(s); token split {doc['token_split']}; {doc['torch_eager']['note']}",
              f"bundle: {doc['bundle']['source']}; {doc['runs']} runs after {doc['warmup']} warm-up, interleaved, "
              f"{doc['gap_ms']} ms apart",
              f"fp32 matmul peak {doc['matmul_peak_gflops']:.0f} GFLOP/s (numpy {doc['matmul']['numpy']:.0f}"

@@ -35,7 +35,7 @@ from fakes.runtime_fakes import ToyWorld
 path = sys.argv[1]
 bundle = load_bundle(path)                       # check sessions before the global pool exists
 nets = networks_from_bundle(bundle, SS.SessionConfig(providers=("CPUExecutionProvider",)))
-assert SS.global_thread_pool_sizes() == (2, 1)
+assert SS.global_thread_pool_sizes() == (1, 1)  # one intra-op thread: the predictors shard instead
 p = Planner(nets.vehicle, nets.full, nets.library, nets.estimator, nets.outcome)
 d = p.decide(ToyWorld().observe((0.2, 0.0, 0.0)))
 assert d.mode == "cruise" and np.isfinite(d.commands).all(), d.reason

@@ -56,7 +56,8 @@ def test_token_is_recomputed_when_the_history_changes_in_place(bundle_dir):
     hist = (0.1 * rng.standard_normal((16, VEHICLE.dim + 13))).astype(np.float32)
     acts = rng.uniform(-1, 1, (8, H, 13)).astype(np.float32)
     first = nets.vehicle.imagine(state, hist, acts).copy()
-    hist[3, 0] += 0.5  # the planner reuses its history buffer: same object, new content
+    hist[3] += 5.0  # the planner reuses its history buffer: same object, new content (a change large
+    # enough to move this tiny random network's token beyond float32 rounding)
     second = nets.vehicle.imagine(state, hist, acts)
     np.testing.assert_array_equal(second, whole.vehicle.imagine(state, hist, acts))
     assert not np.array_equal(first, second)
@@ -67,3 +68,45 @@ def test_a_graph_of_the_history_alone_has_no_cut(bundle_dir):
     assert split_at_history((bundle_dir / "outcome.onnx").read_bytes()) is None  # no history input
     cut = split_at_history((bundle_dir / "predictor_19.onnx").read_bytes())
     assert cut is not None and len(cut.frontier) == 1
+
+
+@pytest.mark.parametrize("token_split", [True, False])
+def test_sharded_imagine_gives_the_unsharded_states(bundle_dir, token_split):
+    """Batch shards on worker threads (OnnxPredictor shards): the same states bit for bit, any batch."""
+    from aquawam_edge.bundle import load_bundle
+    from aquawam_edge.imagination import networks_from_bundle
+
+    bundle = load_bundle(bundle_dir)
+    one = networks_from_bundle(bundle, CPU_ONLY, max_batch=64, warmup_batch=8, token_split=token_split, shards=1)
+    three = networks_from_bundle(bundle, CPU_ONLY, max_batch=64, warmup_batch=8, token_split=token_split, shards=3)
+    assert three.full.shards == 3 and one.full.shards == 1
+    three.full.min_shard = 4
+    rng = np.random.default_rng(2)
+    state = rng.standard_normal(FULL.dim).astype(np.float32)
+    hist = (0.1 * rng.standard_normal((16, FULL.dim + 13))).astype(np.float32)
+    for n in (64, 13, 7, 1):  # three parts, three uneven parts, one part (too few rows), one row
+        acts = rng.uniform(-1, 1, (n, H, 13)).astype(np.float32)
+        np.testing.assert_array_equal(three.full.imagine(state, hist, acts), one.full.imagine(state, hist, acts))
+    three.full.close()
+    acts = rng.uniform(-1, 1, (64, H, 13)).astype(np.float32)
+    np.testing.assert_array_equal(three.full.imagine(state, hist, acts), one.full.imagine(state, hist, acts))
+
+
+def test_a_shard_workers_error_reaches_the_caller():
+    from aquawam_edge.imagination import ShardWorker
+
+    w = ShardWorker("test-shard")
+
+    def boom():
+        raise ValueError("shard failed")
+
+    w.start(boom)
+    with pytest.raises(ValueError, match="shard failed"):
+        w.join()
+    seen = []
+    w.start(lambda: seen.append(1))
+    w.join()
+    assert seen == [1]
+    w.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        w.start(lambda: None)
