@@ -36,8 +36,10 @@ ABLATIONS = ("noplay", "notoken", "amortized")
 
 @lru_cache(maxsize=4)
 def _networks(path: str):
-    """Sessions are built once per process and bundle (warm-up included)."""
-    return networks_from_bundle(load_bundle(path))
+    """Sessions are built once per process and bundle (warm-up included). One shard: the evaluation
+    runs in simulated time, usually one process per core (``--workers``), and sharding changes no
+    number (imagination.OnnxPredictor), only which core computes it."""
+    return networks_from_bundle(load_bundle(path), shards=1)
 
 
 class RuntimePolicy:
