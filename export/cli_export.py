@@ -22,6 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n-candidates", type=int, default=256)
     parser.add_argument("--no-fp16", action="store_true", help="skip the fp16 predictor variants")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--paper-form", action="store_true",
+                        help="fp32 predictor graphs in the paper's form instead of the inference form "
+                             "(export/inference_form.py): the same numbers, more work; for comparison")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
     amo = next((m for n, m in models.items() if n.startswith("amortized_")), None)
     manifest = write_bundle(args.out, preds, models["estimator"], models["outcome"], amortized=amo,
                             episodes=episodes, recorded=recorded, fp16=not args.no_fp16,
-                            n_candidates=args.n_candidates, seed=args.seed, fingerprint=fingerprint)
+                            n_candidates=args.n_candidates, seed=args.seed, fingerprint=fingerprint,
+                            inference_form=not args.paper_form)
     load_bundle(args.out)
     print(f"wrote {args.out}: {len(manifest['files'])} files, verified")
     for name, p in sorted(manifest["parity"].items()):

@@ -91,14 +91,14 @@ def _check(name: str, err: float, tol: float) -> float:
 
 
 def export_predictor(model: Predictor, path: Path, *, fp16: bool = False, recorded: Windows | None = None,
-                     opset: int = OPSET, seed: int = 0) -> float:
+                     opset: int = OPSET, seed: int = 0, inference_form: bool = True) -> float:
     """predictor graph (state [1,S], history [1,16,S+13], actions [B,20,13]) → states [B,20,S].
 
     The fp32 graph is the predictor's inference form (export/inference_form.py: the same function,
     rearranged for a batch of candidates), checked here against ``model`` itself; a predictor
-    without a token keeps the paper's form. fp16: f_nom and f_res in float16 (the batch-heavy
-    part), in the paper's form; E_φ, normalisation and IO stay float32, so the runtime feeds the same
-    arrays. Returns the worst parity error found.
+    without a token, or ``inference_form=False``, keeps the paper's form. fp16: f_nom and f_res in
+    float16 (the batch-heavy part), in the paper's form; E_φ, normalisation and IO stay float32, so
+    the runtime feeds the same arrays. Returns the worst parity error found.
     """
     S = model.config.state_dim
     ref = model.eval()
@@ -106,7 +106,7 @@ def export_predictor(model: Predictor, path: Path, *, fp16: bool = False, record
         graph = copy.deepcopy(ref)
         graph.f_nom.half()
         graph.f_res.half()
-    elif ref.encoder is not None:
+    elif inference_form and ref.encoder is not None:
         graph = InferencePredictor.from_predictor(ref)
     else:
         graph = ref
@@ -223,11 +223,12 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
                  outcome: OutcomeHead, *, amortized: AmortizedPolicy | None = None,
                  episodes: EpisodeSet | None = None, recorded: dict[int, Windows] | None = None,
                  fp16: bool = True, n_candidates: int = 256, seed: int = 0, opset: int = OPSET,
-                 fingerprint: str | None = None) -> dict:
+                 fingerprint: str | None = None, inference_form: bool = True) -> dict:
     """Write the bundle folder atomically (built beside it, then renamed); returns the manifest.
 
     predictors: {19: …, 35: …}; recorded: windows per state width for the parity check;
-    episodes: the play snippets' source; fingerprint: the training data's (default: episodes').
+    episodes: the play snippets' source; fingerprint: the training data's (default: episodes');
+    inference_form: the fp32 predictors in the inference form (export_predictor).
     """
     out_dir = Path(out_dir)
     recorded = recorded or {}
@@ -249,7 +250,8 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
                 raise ValueError(f"predictor under key {S} has state_dim {model.config.state_dim}")
             rec = recorded.get(S)
             name = f"predictor_{S}.onnx"
-            add(name, "predictor", S, "float32", export_predictor(model, tmp / name, recorded=rec, opset=opset, seed=seed), opset)
+            err = export_predictor(model, tmp / name, recorded=rec, opset=opset, seed=seed, inference_form=inference_form)
+            add(name, "predictor", S, "float32", err, opset)
             if fp16:
                 name = f"predictor_{S}_fp16.onnx"
                 err = export_predictor(model, tmp / name, fp16=True, recorded=rec, opset=opset, seed=seed)

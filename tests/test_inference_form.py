@@ -117,3 +117,10 @@ def test_flop_count_of_the_inference_form(tmp_path):
     paper = tmp_path / "paper.onnx"
     X.export_predictor(_trained_like(S, use_token=False), paper)
     assert predictor_flops(paper, 128, 4)["per_candidate"] > 0
+
+
+def test_export_can_keep_the_papers_form_for_comparison(tmp_path):
+    m, path = _trained_like(L.VEHICLE.dim), tmp_path / "p.onnx"
+    assert X.export_predictor(m, path, inference_form=False) <= X.PARITY_TOL
+    names = {i.name for i in onnx.load(str(path)).graph.initializer}
+    assert "f_nom.0.weight" in names and "w1_nom" not in names
