@@ -1,0 +1,262 @@
+"""A study of the 19-dim predictor's training loss and of where its held-out error lies (issue 4).
+
+    python -m export.loss_study train E0 [--data D] [--out O]      # -> O/E0.json, O/E0.pt (~4 min)
+    python -m export.loss_study breakdown E0                       # -> O/E0_breakdown.json
+    python -m export.loss_study fit E0                             # -> O/E0_fit.json
+
+``train`` trains one variant with the shipped recipe (1500 steps, one torch thread) changed only as
+VARIANTS says (velocity-channel weight, an end-position term, dropout, learning rate, training
+seed) and writes the held-out ``predictor_report``; the nominal network always gets the same loss,
+so the baseline stays equally trained. ``breakdown`` splits the held-out error by episode kind,
+current and thruster efficiency, and measures the floors that the DVL's noise sets, from the true
+body velocity the episodes store: a predictor with perfect dynamics started from the measured v_t,
+and the true future itself, scored against the measured future. ``fit`` compares 20,000 training
+windows with 20,000 held-out ones. Defaults: data/aquawam-v1b (the shipped bundle's), runs/loss_study.
+Results of 2026-12-15: models/README.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from aquawam_edge import layout as L
+from export.cli_train import _finite
+from export.dataset import EpisodeSet, NormStats, Windows, make_windows
+from export.models import Predictor, PredictorConfig
+from export.train import (FossenLinear, TrainConfig, _fit, _learned_channels, _t, constant_velocity,
+                          end_position_error, predicted_velocity, predictor_report, rmse)
+
+OUT = Path("runs/loss_study")
+DATA = Path("data/aquawam-v1b")
+S = L.VEHICLE.dim
+_VEL = L.StateLayout.velocity
+
+# name: (velocity weight, end-position weight, MLP dropout)
+VARIANTS = {"E0": (1.0, 0.0, 0.1), "E1": (4.0, 0.0, 0.1), "E2": (1.0, 1.0, 0.1), "E3": (4.0, 1.0, 0.1),
+            "E4": (1.0, 0.0, 0.0), "E0s1": (1.0, 0.0, 0.1), "E4s1": (1.0, 0.0, 0.0), "E6": (1.0, 0.0, 0.0),
+            "E7": (1.0, 0.0, 0.1), "E8": (1.0, 1.0, 0.1)}
+LR = {"E7": 2e-3, "E8": 2e-3}
+TRAIN_SEED = {"E0s1": 1, "E4s1": 1}  # training seed only (init + minibatches); the split stays seed 0
+ENC_DROPOUT = {"E6": 0.0}  # E6: no dropout anywhere (MLPs and E_phi's head)
+
+
+def end_position_scale(w: Windows) -> np.ndarray:
+    """Per-axis std over the windows of Σ_k dt (v_{t+k} − v_t): the end-position error of the
+    constant-velocity guess, so the term is in the same 'spread' units as the offset loss [3]."""
+    vel = w._s[:, _VEL]
+    disp = L.DT_S * (vel[w._span(1, w.horizon + 1)] - vel[w.rows][:, None]).sum(axis=1)
+    return np.maximum(disp.std(axis=0), 1e-4).astype(np.float32)
+
+
+def make_loss(vel_weight: float, epos_weight: float, epos_scale: np.ndarray | None):
+    """multistep_loss with the velocity channels weighted ×vel_weight, plus epos_weight × the mean
+    squared integrated velocity error over the horizon, in units of epos_scale."""
+    keep = _learned_channels(S)
+    ch_w = torch.ones(S)
+    ch_w[_VEL] = vel_weight
+    ch_w = ch_w[keep]
+    scale = None if epos_scale is None else _t(epos_scale)
+
+    def loss(model: Predictor, w: Windows, residual: bool = True) -> torch.Tensor:
+        pred = model.imagine(_t(w.state), _t(w.history), _t(w.actions), residual=residual)
+        fut = _t(w.future)
+        err = (pred - fut) / model.delta_std
+        out = ((err[..., keep] ** 2) * ch_w).mean()
+        if epos_weight:
+            epos = L.DT_S * (pred[..., _VEL] - fut[..., _VEL]).sum(dim=1) / scale  # [B, 3]
+            out = out + epos_weight * (epos ** 2).mean()
+        return out
+
+    return loss
+
+
+def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epos_weight: float, dropout: float,
+                  check=None, encoder_dropout: float = 0.1):
+    """train_predictor with the variant's loss and dropout (same seeds, warm-up and nominal weight)."""
+    torch.manual_seed(cfg.seed)
+    es = train_es.at_scale(S)
+    w = make_windows(es)
+    model = Predictor(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dropout,
+                                      encoder_dropout=encoder_dropout))
+    model.set_normalization(NormStats.from_episodes(es))
+    scale = end_position_scale(w) if epos_weight else None
+    ms = make_loss(vel_weight, epos_weight, scale)
+    warm = int(cfg.nominal_warmup * cfg.steps)
+
+    def loss(idx, step):
+        b = w.take(idx)
+        if step < warm:
+            return ms(model, b, residual=False)
+        return ms(model, b) + cfg.nominal_weight * ms(model, b, residual=False)
+
+    losses = _fit(model, len(w), loss, cfg, cfg.steps, f"predictor {S}", check)
+    return model, losses, scale
+
+
+def load_split(cfg: TrainConfig):
+    es = EpisodeSet.load(DATA)
+    train, held = es.split(cfg.held_out_fraction, cfg.seed)
+    return es, train, held
+
+
+def cmd_train(name: str, steps: int) -> None:
+    vw, ew, dr = VARIANTS[name]
+    cfg = TrainConfig(steps=steps, progress=False)
+    es, train, held = load_split(cfg)
+    tcfg = dataclasses.replace(cfg, seed=TRAIN_SEED.get(name, cfg.seed), lr=LR.get(name, cfg.lr))
+    t0 = time.time()
+    model, losses, scale = train_variant(train, tcfg, vw, ew, dr, es.verify, ENC_DROPOUT.get(name, 0.1))
+    secs = time.time() - t0
+    torch.save(model.state_dict(), OUT / f"{name}.pt")
+    tr_w, held_w = make_windows(train.at_scale(S)), make_windows(held.at_scale(S))
+    r = predictor_report(model, held_w, tr_w)
+    a = r["all"]
+    res = {"name": name, "steps": steps, "train_seed": tcfg.seed, "lr": tcfg.lr,
+           "encoder_dropout": ENC_DROPOUT.get(name, 0.1), "vel_weight": vw, "epos_weight": ew, "dropout": dr,
+           "epos_scale_m": None if scale is None else scale.tolist(), "train_seconds": secs,
+           "loss_first": losses[0], "loss_last": float(np.mean(losses[-50:])),
+           **{f"rmse_{k}": a[k]["velocity_rmse_2s_m_s"] for k in ("predictor", "nominal_only", "fossen_linear",
+                                                                     "constant_velocity")},
+           "ratio": r["ratio_to_best_baseline"], "pulse_median_m": r["pulse_end_position_error_m"]["median"],
+           "small_rmse_predictor": r["small_commands"]["predictor"]["velocity_rmse_2s_m_s"],
+           "small_rmse_nominal": r["small_commands"]["nominal_only"]["velocity_rmse_2s_m_s"],
+           "report": r}
+    (OUT / f"{name}.json").write_text(json.dumps(_finite(res), indent=1))
+    print(json.dumps({k: v for k, v in _finite(res).items() if k != "report"}, indent=1))
+
+
+def _load(name: str) -> Predictor:
+    _, _, dr = VARIANTS[name]
+    cfg = TrainConfig(progress=False)
+    model = Predictor(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dr,
+                                      encoder_dropout=ENC_DROPOUT.get(name, 0.1)))
+    model.load_state_dict(torch.load(OUT / f"{name}.pt"))
+    return model.eval()
+
+
+def _stats(mask, pv, nv, fv, cv, true, grasp):
+    if not mask.any():
+        return {"n": 0}
+    g = mask & grasp
+    se = ((pv[mask] - true[mask]) ** 2).sum()
+    out = {"n": int(mask.sum()), "pred": rmse(pv[mask], true[mask]), "nom": rmse(nv[mask], true[mask]),
+           "fossen": rmse(fv[mask], true[mask]), "cv": rmse(cv[mask], true[mask]), "sq_err_sum": float(se),
+           "n_grasp": int(g.sum())}
+    out["pred/nom"] = out["pred"] / out["nom"]
+    if g.any():
+        out["epe_med_pred"] = float(np.median(end_position_error(pv[g], true[g])))
+        out["epe_med_nom"] = float(np.median(end_position_error(nv[g], true[g])))
+    return out
+
+
+def cmd_breakdown(name: str) -> None:
+    cfg = TrainConfig(progress=False)
+    _, train, held = load_split(cfg)
+    model = _load(name)
+    h19 = held.at_scale(S)
+    tr_w, hw = make_windows(train.at_scale(S)), make_windows(h19)
+    true = hw.future[:, :, _VEL]
+    pv, nv = predicted_velocity(model, hw), predicted_velocity(model, hw, residual=False)
+    fv, cv = FossenLinear().fit(tr_w).velocity(hw), constant_velocity(hw)
+    peak = np.abs(hw.actions[:, :, L.THRUSTERS]).max(axis=(1, 2))
+    grasp = peak <= 0.40
+
+    # per-window episode metadata
+    lens = np.array([len(e.states) for e in h19.episodes])
+    starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
+    ep = np.searchsorted(starts, hw.rows, side="right") - 1
+    meta, truth = [], []
+    for e in h19.episodes:
+        with np.load(DATA / f"{e.name}.npz") as z:
+            meta.append((e.name.rsplit("_", 1)[0], float(np.linalg.norm(z["current_ned_m_s"])),
+                         bool(np.all(z["thruster_efficiency"] == 1.0)), float(z["thruster_efficiency"].min())))
+            truth.append(z["truth_velocity_body_m_s"].astype(np.float32))
+    fam = np.array([m[0] for m in meta])[ep]
+    cur = np.array([m[1] for m in meta])[ep]
+    nomeff = np.array([m[2] for m in meta])[ep]
+    mineff = np.array([m[3] for m in meta])[ep]
+    st = (pv, nv, fv, cv, true, grasp)
+    tot = ((pv - true) ** 2).sum()
+    out = {"all": _stats(np.ones(len(hw), bool), *st)}
+    for f in sorted(set(fam)):
+        out[f"file:{f}"] = _stats(fam == f, *st)
+    for lo, hi in ((0, 0.05), (0.05, 0.10), (0.10, 1.0)):
+        out[f"|current| {lo:.2f}-{hi:.2f}"] = _stats((cur >= lo) & (cur < hi), *st)
+    out["eff nominal"] = _stats(nomeff, *st)
+    out["eff off"] = _stats(~nomeff, *st)
+    out["eff off, min<0.6"] = _stats(~nomeff & (mineff < 0.6), *st)
+    out["peak|a|<=0.12"] = _stats(peak <= 0.12, *st)
+    out["peak|a| 0.12-0.4"] = _stats((peak > 0.12) & (peak <= 0.4), *st)
+    out["peak|a|>0.4"] = _stats(peak > 0.4, *st)
+    for v in out.values():
+        if "sq_err_sum" in v:
+            v["share_of_pred_sq_err"] = v.pop("sq_err_sum") / float(tot)
+
+    # noise floors: DVL (measured) vs truth velocity, same windows
+    tv = np.concatenate(truth)
+    fut_t = tv[hw._span(1, hw.horizon + 1)]
+    now_t, now_m = tv[hw.rows], hw.state[:, _VEL]
+    oracle = now_m[:, None] + (fut_t - now_t[:, None])  # perfect dynamics, started from the measured v_t
+    floors = {"dvl_noise_rms_m_s": rmse(true, fut_t),
+              "oracle_from_measured_vt": {"rmse": rmse(oracle, true),
+                                          "epe_med_grasp": float(np.median(end_position_error(oracle[grasp], true[grasp])))},
+              "truth_future_vs_measured": {"rmse": rmse(fut_t, true),
+                                           "epe_med_grasp": float(np.median(end_position_error(fut_t[grasp], true[grasp])))},
+              "predictor_vs_truth": {"rmse": rmse(pv, fut_t),
+                                     "epe_med_grasp": float(np.median(end_position_error(pv[grasp], fut_t[grasp])))},
+              "nominal_vs_truth": {"rmse": rmse(nv, fut_t),
+                                   "epe_med_grasp": float(np.median(end_position_error(nv[grasp], fut_t[grasp])))}}
+    # error growth over the horizon
+    horizon = {"rmse_at_k_pred": [rmse(pv[:, k], true[:, k]) for k in (0, 4, 9, 14, 19)],
+               "rmse_at_k_nom": [rmse(nv[:, k], true[:, k]) for k in (0, 4, 9, 14, 19)]}
+    res = {"name": name, "breakdown": out, "floors": floors, "horizon": horizon}
+    (OUT / f"{name}_breakdown.json").write_text(json.dumps(_finite(res), indent=1))
+    for k, v in out.items():
+        print(f"{k:22s} " + " ".join(f"{kk}={vv:.4g}" if isinstance(vv, float) else f"{kk}={vv}"
+                                     for kk, vv in v.items()))
+    print(json.dumps(_finite({"floors": floors, "horizon": horizon}), indent=1))
+
+
+def cmd_fit(name: str, n: int = 20000) -> None:
+    """The variant on n of its own training windows and n held-out ones: under- or overfit?"""
+    model = _load(name)
+    _, train, held = load_split(TrainConfig(progress=False))
+    res = {}
+    for tag, es in (("train", train), ("held", held)):
+        w = make_windows(es.at_scale(S))
+        w = w.take(np.sort(np.random.default_rng(0).choice(len(w), min(n, len(w)), replace=False)))
+        true = w.future[:, :, _VEL]
+        pv, nv = predicted_velocity(model, w), predicted_velocity(model, w, residual=False)
+        g = np.abs(w.actions[:, :, L.THRUSTERS]).max(axis=(1, 2)) <= 0.4
+        res[tag] = {"pred": rmse(pv, true), "nom": rmse(nv, true), "ratio": rmse(pv, true) / rmse(nv, true),
+                    "epe_med_pred": float(np.median(end_position_error(pv[g], true[g]))),
+                    "epe_med_nom": float(np.median(end_position_error(nv[g], true[g])))}
+    (OUT / f"{name}_fit.json").write_text(json.dumps(res, indent=1))
+    print(json.dumps(res, indent=1))
+
+
+def main() -> None:
+    global OUT, DATA
+    torch.set_num_threads(1)
+    p = argparse.ArgumentParser(prog="python -m export.loss_study", description=__doc__.splitlines()[0])
+    p.add_argument("cmd", choices=("train", "breakdown", "fit"))
+    p.add_argument("name", choices=sorted(VARIANTS))
+    p.add_argument("--steps", type=int, default=1500)
+    p.add_argument("--data", type=Path, default=DATA, help="episodes (default data/aquawam-v1b)")
+    p.add_argument("--out", type=Path, default=OUT, help="results folder (default runs/loss_study)")
+    a = p.parse_args()
+    OUT, DATA = a.out, a.data
+    OUT.mkdir(parents=True, exist_ok=True)
+    {"train": lambda: cmd_train(a.name, a.steps), "breakdown": lambda: cmd_breakdown(a.name),
+     "fit": lambda: cmd_fit(a.name)}[a.cmd]()
+
+
+if __name__ == "__main__":
+    main()
