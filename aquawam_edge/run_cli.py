@@ -213,31 +213,34 @@ class ProgramSource(_PlannerSource):
         return self._plan(d, release(d.commands, step))
 
 
-def _planner(bundle: str | os.PathLike, v_max_m_s: float) -> Planner:
+def _planner(bundle: str | os.PathLike, v_max_m_s: float, shards: int | None = None) -> Planner:
     from dataclasses import replace
 
     from aquawam_edge.bundle import load_bundle
-    from aquawam_edge.imagination import networks_from_bundle
+    from aquawam_edge.imagination import DEFAULT_SHARDS, networks_from_bundle
 
-    nets = networks_from_bundle(load_bundle(bundle))
+    nets = networks_from_bundle(load_bundle(bundle), shards=DEFAULT_SHARDS if shards is None else shards)
     base = PlannerConfig()
     cfg = replace(base, score=replace(base.score, v_max_m_s=v_max_m_s))
     return Planner(nets.vehicle, nets.full, nets.library, nets.estimator, nets.outcome, cfg)
 
 
-def build_source(bundle: str | os.PathLike, waypoints, v_max_m_s: float = 0.25) -> RuntimeSource:
-    """Load and verify the bundle, build its sessions once, and wrap the planner."""
-    return RuntimeSource(_planner(bundle, v_max_m_s), WaypointGoal(waypoints, v_max_m_s))
+def build_source(bundle: str | os.PathLike, waypoints, v_max_m_s: float = 0.25,
+                 shards: int | None = None) -> RuntimeSource:
+    """Load and verify the bundle, build its sessions once, and wrap the planner (``shards``: the
+    predictors' batch shards, imagination.OnnxPredictor; None = DEFAULT_SHARDS)."""
+    return RuntimeSource(_planner(bundle, v_max_m_s, shards), WaypointGoal(waypoints, v_max_m_s))
 
 
-def build_program_source(bundle: str | os.PathLike, task: str, trial: int = 0) -> ProgramSource:
+def build_program_source(bundle: str | os.PathLike, task: str, trial: int = 0,
+                         shards: int | None = None) -> ProgramSource:
     """The bundle's planner and the program of benchmark trial (``task``, ``trial``) (its sub-goals;
     v_max of the first, as the in-process policy)."""
     from sim.tasks.program import TaskProgram
     from sim.tasks.worlds import trial_spec
 
     spec = trial_spec(task, trial)
-    planner = _planner(bundle, spec.subgoals[0].rule.v_max_m_s)
+    planner = _planner(bundle, spec.subgoals[0].rule.v_max_m_s, shards)
     return ProgramSource(planner, TaskProgram(spec.subgoals, gripper_offset_body_m=planner.config.gripper_in_body_m))
 
 
@@ -246,6 +249,16 @@ def _point(text: str) -> tuple[float, float, float]:
     if len(vals) != 3:
         raise argparse.ArgumentTypeError(f"a waypoint is N,E,D in metres, got {text!r}")
     return vals
+
+
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"a positive whole number, got {text!r}")
+    return n
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -266,6 +279,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--arm", action="store_true", help="arm and set MANUAL (otherwise the pilot must)")
     p.add_argument("--signing-key", default=None, help="32-byte MAVLink 2 signing key file")
     p.add_argument("--json", type=Path, default=None, help="write latency and counters here")
+    p.add_argument("--shards", type=_positive_int, default=None,
+                   help="cores each imagine() uses: the predictors' batch shards (default: 2 where there are "
+                        "2 cores; 1 leaves a core to the autopilot or a simulator on the same computer)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -275,11 +291,11 @@ def run(args: argparse.Namespace) -> int:
     from firmware_bridge.telemetry import DvlClient
 
     if args.task is not None:
-        source = build_program_source(args.bundle, args.task, args.trial)
+        source = build_program_source(args.bundle, args.task, args.trial, args.shards)
         config = BridgeConfig(command=CommandConfig(mode=args.mode or "thrusters"),
                               telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ)
     else:
-        source = build_source(args.bundle, args.waypoint, args.v_max)
+        source = build_source(args.bundle, args.waypoint, args.v_max, args.shards)
         config = BridgeConfig(command=CommandConfig(mode=args.mode or "pilot"))
     done = (lambda: source.done) if args.task is not None else (lambda: source.goal.done)
     dvl = None if args.dvl == "none" else DvlClient(*_host_port(args.dvl))

@@ -47,3 +47,26 @@ def test_waypoint_argument_is_validated():
     assert _point("1,2,3") == (1.0, 2.0, 3.0)
     with pytest.raises(argparse.ArgumentTypeError, match="N,E,D"):
         _point("1,2")
+
+
+def test_shards_argument_is_a_positive_count_and_reaches_the_predictors(tmp_path):
+    import argparse
+
+    from aquawam_edge.run_cli import _positive_int, add_arguments
+
+    assert _positive_int("2") == 2
+    for bad in ("0", "-1", "two"):
+        with pytest.raises(argparse.ArgumentTypeError, match="positive"):
+            _positive_int(bad)
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    assert p.parse_args(["--waypoint", "1,2,3"]).shards is None  # the runtime's default
+    pytest.importorskip("torch")
+    from export.random_bundle import random_bundle
+
+    from aquawam_edge.run_cli import build_source
+
+    random_bundle(tmp_path / "b", seed=0, width=16, token_dim=4, fp16=False)
+    for n in (1, 3):
+        src = build_source(tmp_path / "b", [(1.0, 0.0, 1.0)], shards=n)
+        assert src.planner.vehicle.shards == n and src.planner.full.shards == n
