@@ -127,8 +127,14 @@ class OnnxPredictor:
         try:
             session.run_with_iobinding(bindings[0])
         finally:
-            for w in self._workers[: n - 1]:
-                w.join()
+            errors = []
+            for w in self._workers[: n - 1]:  # every part ends before a binding is reused
+                try:
+                    w.join()
+                except Exception as exc:
+                    errors.append(exc)
+        if errors:
+            raise errors[0]
 
     def use_token_split(self, split: "TokenSplit", warmup_runs: int, warmup_batch: int) -> None:
         """Run as token graph + rollout graph from now on (same math: the full graph's cut, checked
