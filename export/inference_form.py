@@ -7,8 +7,8 @@ exported graph computes the same numbers with less work per candidate; every ste
 - the division by each channel's spread is folded into the first layers (W·((x − μ)/σ) = (W/σ)·(x − μ)),
   and the chain runs on centred states (x − μ, the mean added back once at the end), so a channel whose
   mean is large against its spread (depth, gravity in the accelerometer) loses nothing to rounding;
-- the first layers of f_nom and f_res read the same (s, a), so they are one product of width 2·384,
-  and the commands' part of it is one product over all four chained calls at once;
+- the first layers of f_nom and f_res read the same (s, a), built once per call (f_res no longer
+  reads the token beside them);
 - f_res's first layer on the token, W_d·d_t + b, is the same for every candidate: it is computed once,
   from the history alone (so the runtime's split at the token, graph_split.py, moves it into the
   per-decision part), and enters as a bias;
@@ -43,9 +43,10 @@ class InferencePredictor(nn.Module):
     """state [1, S], history [1, 16, S+13], actions [B, 20, 13] (SI) → states [B, 20, S] (SI).
 
     Parameters (names the benchmark's torch twin rebuilds it from, benchmarks/torch_eager.py):
-    ``history_mean/std`` and ``encoder`` (E_φ as trained), ``w1_state`` [S, 2W], ``w1_action``
-    [K·13, 2W], ``b1`` [2W], ``w1_token`` [T, W], ``ln_nom1/ln_res1``, ``l2_nom/l2_res`` (Linear W→W),
-    ``ln_nom2/ln_res2``, ``w3_nom/w3_res`` [W, K·(S−8)], ``b3`` [K·(S−8)].
+    ``history_mean/std`` and ``encoder`` (E_φ as trained), ``state_mean`` [S] and ``command_mean``
+    [13] (the centring), ``w1_nom/w1_res`` [S+K·13, W] and ``b1_nom/b1_res`` [W], ``w1_token`` [T, W],
+    ``ln_nom1/ln_res1``, ``l2_nom/l2_res`` (Linear W→W), ``ln_nom2/ln_res2``, ``w3_nom/w3_res``
+    [W, K·(S−8)], ``b3`` [K·(S−8)].
     """
 
     def __init__(self, state_dim: int, width: int, token_dim: int, k: int = L.K, horizon: int = L.H) -> None:
