@@ -62,11 +62,23 @@ def test_shards_argument_is_a_positive_count_and_reaches_the_predictors(tmp_path
     add_arguments(p)
     assert p.parse_args(["--waypoint", "1,2,3"]).shards is None  # the runtime's default
     pytest.importorskip("torch")
-    from export.random_bundle import random_bundle
+    import subprocess
+    import sys
+    from pathlib import Path
 
-    from aquawam_edge.run_cli import build_source
-
-    random_bundle(tmp_path / "b", seed=0, width=16, token_dim=4, fp16=False)
-    for n in (1, 3):
-        src = build_source(tmp_path / "b", [(1.0, 0.0, 1.0)], shards=n)
-        assert src.planner.vehicle.shards == n and src.planner.full.shards == n
+    # In a fresh interpreter: the runtime's sessions create onnxruntime's process-wide thread pool,
+    # which would then refuse the private pools other tests ask for.
+    code = """
+import sys
+from export.random_bundle import random_bundle
+from aquawam_edge.run_cli import build_source
+random_bundle(sys.argv[1], seed=0, width=16, token_dim=4, fp16=False)
+for n in (1, 3):
+    src = build_source(sys.argv[1], [(1.0, 0.0, 1.0)], shards=n)
+    assert src.planner.vehicle.shards == n and src.planner.full.shards == n, n
+print("ok")
+"""
+    root = Path(__file__).resolve().parents[1]
+    res = subprocess.run([sys.executable, "-c", code, str(tmp_path / "b")], cwd=root, capture_output=True,
+                         text=True, timeout=300)
+    assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr[-3000:]
