@@ -188,9 +188,13 @@ class PulseConfig:
     trim_max: float = 0.6
     #: Tie-break toward the smaller trim, (m/s)² per unit² of trim: in contact (jaws on the object
     #: or the seabed) every heavier push "keeps the hull at rest" about equally well. It does not
-    #: cure every such case: in "pick red shallow" #12 the heave trim still reaches 0.45 and the
-    #: hull sits pitched ~18° (``benchmarks.pulse_trace``).
+    #: cure every such case (the tilted hull on a cube, see press_tilt_rad).
     trim_weight: float = 1e-4
+    #: Pressed jaws: beyond this roll or pitch (rad) within reach the trim may only lessen its
+    #: downward heave. Pressing the jaws onto a cube tilts the hull, and the outcome head then refuses
+    #: every closure ("pick blue shallow" #6: 18° for 100 s, p ≈ 0.01); unloading lets it level.
+    #: ``math.inf`` turns the rule off.
+    press_tilt_rad: float = 0.15
     #: Heading hold within reach: the jaws stay aligned with the object (yaw error from the task
     #: program, folded by the object's symmetry); like levelling, attitude keeping, not positioning.
     heading_gain: float = 0.6
@@ -206,6 +210,8 @@ class PulseConfig:
         if not all(0 < m <= 1 for m in self.trim_steps) or not 0 <= self.trim_max <= 1:
             raise ValueError(f"trim steps must be in (0, 1] and trim_max in [0, 1], got {self.trim_steps}, "
                              f"{self.trim_max}")
+        if not self.press_tilt_rad > 0:
+            raise ValueError(f"press_tilt_rad must be > 0 (math.inf: off), got {self.press_tilt_rad}")
 
     @property
     def per_direction(self) -> int:

@@ -163,6 +163,7 @@ class Planner:
         self._scores = np.zeros(2 * c.cruise.n_candidates, np.float32)
         self._pulse_scores = np.zeros(c.pulse.max_candidates, np.float32)
         self.trim_body = np.zeros(3)  # the station-keeping trim within reach (candidates.PulseConfig)
+        self._tilt = 0.0  # max |roll|, |pitch| of the present decision (PulseConfig.press_tilt_rad)
         self._rest = np.zeros(S_FULL, np.float32)
         self._future = np.zeros((H, S_FULL), np.float32)
         self._plan = np.zeros((H, COMMAND_DIM), np.float32)
@@ -215,6 +216,7 @@ class Planner:
         if in_reach:
             yaw_cmd = 0.0 if yaw_err is None else heading_command(yaw_err, float(state[5]), c.pulse.heading_gain,
                                                                   c.pulse.heading_rate_gain)
+            self._tilt = max(abs(roll), abs(pitch))
             timing = self._pulse_decision(command, level, yaw_cmd, yaw_err)
         else:
             self.trim_body[:] = 0.0
@@ -410,6 +412,10 @@ class Planner:
         v = x[:, -self.config.pulse_score.n_end:, FULL.velocity]
         still = np.square(v).sum(axis=2).mean(axis=1)
         score = still + self.config.pulse.trim_weight * np.square(self.pulses.trims).sum(axis=1)
+        if self._tilt > self.config.pulse.press_tilt_rad:  # pressed jaws: only a lighter downward push
+            lighter = self.pulses.trims[:, 2] < self.trim_body[2] - 1e-9
+            if lighter.any():
+                score[~lighter] = np.inf
         self.trim_body[:] = self.pulses.trims[int(np.argmin(score))]
         return True
 

@@ -1,5 +1,6 @@
 """Per-decision trace of the runtime within reach on one grasp trial: where it thought the object
-would be after the executed half second, where it was, the trim, the hull's pitch and the chosen command.
+would be after the executed half second, where it was, the trim, the hull's pitch, the chosen command
+and the outcome head's p(hold) (nan where the gripper rule did not ask it).
 
     .venv/bin/python -m benchmarks.pulse_trace "pick pipe0 shallow" 0 [--no-kinematics] [--no-trim]
 
@@ -44,7 +45,7 @@ def trace(task: str, trial: int, kinematics: bool = True, trim: bool = True, ver
         if len(feed.decisions) > n and np.linalg.norm(np.nan_to_num(feed.state[L.FULL.object_pos], nan=1.0)) < \
                 cfg.reach_radius_m and feed.plan[0, L.JOINT_TARGETS.start] < 0.5 * L.GRIPPER_CLOSED_M:
             decisions.append((len(states) - 1, feed.state.copy(), planner._future.copy(), feed.plan[0].copy(),
-                              planner.trim_body.copy()))
+                              planner.trim_body.copy(), planner._p_last))
         return cmd
 
     policy.act = logging_act
@@ -52,7 +53,7 @@ def trace(task: str, trial: int, kinematics: bool = True, trim: bool = True, ver
     verdict = get_judge("official")(spec, ep.trajectory)
     op, acc = L.FULL.object_pos, L.FULL.accel
     errors, pitches, trims = [], [], []
-    for k, s, future, command, trim_body in decisions:
+    for k, s, future, command, trim_body, p_hold in decisions:
         pitch = float(np.degrees(np.arcsin(np.clip(s[acc][0] / 9.81, -1.0, 1.0))))
         later = states[k + L.K] if k + L.K < len(states) else None
         err = None if later is None else float(np.linalg.norm(future[L.K - 1, op] - later[op]))
@@ -63,6 +64,7 @@ def trace(task: str, trial: int, kinematics: bool = True, trim: bool = True, ver
         if verbose:
             print(f"t {k / 10:6.1f} s  offset {np.round(s[op] * 100, 1)} cm  v {np.round(s[L.FULL.velocity] * 100, 1)} cm/s"
                   f"  pitch {pitch:5.1f}°  trim {np.round(trim_body, 2)}  body {np.round(unmix(command[:8])[:3], 2)}"
+                  f"  p {p_hold:.2f}"
                   + ("" if err is None else f"  0.5-s object error {100 * err:.1f} cm"))
     return {"task": task, "trial": trial, "success": bool(verdict.success), "pulse_decisions": len(decisions),
             "object_error_0p5s_median_m": float(np.median(errors)) if errors else None,

@@ -194,3 +194,43 @@ def test_in_contact_the_trim_does_not_walk_into_a_harder_push():
     for _ in range(3):
         p.decide(w.observe(object_visible=True))
     assert abs(p.trim_body[2]) <= 0.15 and np.abs(p.trim_body[:2]).max() == 0.0
+
+
+class _PushFavoured(ToyPredictor):
+    """Contact as a learned model may see it: the harder the downward push, the stiller the hull."""
+
+    def imagine(self, state, history, actions):
+        from aquawam_edge.mixer import unmix
+
+        out = super().imagine(state, history, actions)
+        heave = np.array([unmix(a[0, :8])[2] for a in actions])
+        out[..., FULL.velocity] = 0.0
+        out[..., FULL.velocity.start] = (0.05 * np.clip(0.6 - heave, 0.0, None))[:, None]
+        out[..., FULL.angular_rate] = 0.0
+        return out
+
+
+@pytest.mark.parametrize("pitch, lighter", [(0.05, False), (0.25, True)])
+def test_pressed_jaws_tilting_the_hull_only_lighten_the_downward_trim(pitch, lighter):
+    """PulseConfig.press_tilt_rad: level, the push that keeps the hull stillest wins; tilted past
+    the limit, only a lighter downward push may (the outcome head refuses closures at that tilt)."""
+    from dataclasses import replace
+
+    s = rest_state()
+    s[FULL.object_pos] = (0.0, 0.0, 0.02)
+    w = ToyWorld(s)
+    p = Planner(ToyPredictor(19), _PushFavoured(35), play_library(), FakeEstimator(lambda: w.state[FULL.velocity]),
+                FakeOutcome(), PlannerConfig(grasp_p=1.0))
+    assert p.config.pulse.press_tilt_rad == pytest.approx(0.15)
+    p.trim_body[:] = (0.0, 0.0, 0.3)
+    heaves = []
+    for _ in range(2):
+        obs = w.observe(object_visible=True)
+        p.decide(replace(obs, attitude_rad=np.array([0.0, pitch, 0.0])))
+        heaves.append(float(p.trim_body[2]))
+    assert (heaves[1] < heaves[0] < 0.3) if lighter else (heaves[1] > heaves[0] > 0.3), heaves
+
+
+def test_press_tilt_must_be_positive():
+    with pytest.raises(ValueError, match="press_tilt_rad"):
+        PulseConfig(press_tilt_rad=0.0)
