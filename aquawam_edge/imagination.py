@@ -112,16 +112,20 @@ class OnnxPredictor:
         self._workers = []
         self._shard_bindings = self._shard_bindings[:1]
 
-    def _run_sharded(self, session, bindings, bind, b: int) -> None:
-        """``bind(binding, lo, hi)`` then run, for each part [lo, hi) of the batch of ``b``."""
+    def _run_sharded(self, session, bindings, inputs: dict, acts: np.ndarray, out: np.ndarray) -> None:
+        """Bind ``inputs`` (the same for every part), acts[lo:hi] and out[lo:hi], then run, for each
+        part [lo, hi) of the batch."""
+        b = out.shape[0]
         n = min(self.shards, max(1, b // self.min_shard))
+        edges = [round(i * b / n) for i in range(n + 1)]
+        for binding, lo, hi in zip(bindings[:n], edges[:-1], edges[1:]):
+            for name, buf in inputs.items():
+                binding.bind_cpu_input(name, buf)
+            binding.bind_cpu_input("actions", acts[lo:hi])
+            binding.bind_output("states", "cpu", 0, np.float32, [hi - lo, *out.shape[1:]], out[lo:hi].ctypes.data)
         if n == 1:
-            bind(bindings[0], 0, b)
             session.run_with_iobinding(bindings[0])
             return
-        edges = [round(i * b / n) for i in range(n + 1)]
-        for i in range(n):
-            bind(bindings[i], edges[i], edges[i + 1])
         for w, binding in zip(self._workers[: n - 1], bindings[1:n]):
             w.start(lambda binding=binding: session.run_with_iobinding(binding))
         try:
@@ -173,14 +177,8 @@ class OnnxPredictor:
         if self.token_split is not None:
             return self._imagine_split(history, acts, out)
         self._history[0] = history
-
-        def bind(binding, lo: int, hi: int) -> None:
-            binding.bind_cpu_input("state", self._state)
-            binding.bind_cpu_input("history", self._history)
-            binding.bind_cpu_input("actions", acts[lo:hi])
-            binding.bind_output("states", "cpu", 0, np.float32, [hi - lo, *out.shape[1:]], out[lo:hi].ctypes.data)
-
-        self._run_sharded(self.session.session, self._shard_bindings, bind, out.shape[0])
+        self._run_sharded(self.session.session, self._shard_bindings,
+                          {"state": self._state, "history": self._history}, acts, out)
         return out
 
     def _imagine_split(self, history: np.ndarray, acts: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -194,15 +192,8 @@ class OnnxPredictor:
                 tb.bind_output(name, "cpu", 0, np.float32, list(buf.shape), buf.ctypes.data)
             split.token.session.run_with_iobinding(tb)
             self._token_valid = True
-
-        def bind(binding, lo: int, hi: int) -> None:
-            binding.bind_cpu_input("state", self._state)
-            for name, buf in zip(split.frontier, self._token_out):
-                binding.bind_cpu_input(name, buf)
-            binding.bind_cpu_input("actions", acts[lo:hi])
-            binding.bind_output("states", "cpu", 0, np.float32, [hi - lo, *out.shape[1:]], out[lo:hi].ctypes.data)
-
-        self._run_sharded(split.rollout.session, self._rollout_bindings, bind, out.shape[0])
+        self._run_sharded(split.rollout.session, self._rollout_bindings,
+                          {"state": self._state, **dict(zip(split.frontier, self._token_out))}, acts, out)
         return out
 
 
