@@ -163,7 +163,6 @@ class Planner:
         self._scores = np.zeros(2 * c.cruise.n_candidates, np.float32)
         self._pulse_scores = np.zeros(c.pulse.max_candidates, np.float32)
         self.trim_body = np.zeros(3)  # the station-keeping trim within reach (candidates.PulseConfig)
-        self._tilt = 0.0  # max |roll|, |pitch| of the present decision (PulseConfig.press_tilt_rad)
         self._rest = np.zeros(S_FULL, np.float32)
         self._future = np.zeros((H, S_FULL), np.float32)
         self._plan = np.zeros((H, COMMAND_DIM), np.float32)
@@ -216,8 +215,7 @@ class Planner:
         if in_reach:
             yaw_cmd = 0.0 if yaw_err is None else heading_command(yaw_err, float(state[5]), c.pulse.heading_gain,
                                                                   c.pulse.heading_rate_gain)
-            self._tilt = max(abs(roll), abs(pitch))
-            timing = self._pulse_decision(command, level, yaw_cmd, yaw_err)
+            timing = self._pulse_decision(command, level, yaw_cmd, yaw_err, max(abs(roll), abs(pitch)))
         else:
             self.trim_body[:] = 0.0
             timing = self._cruise_decision(command, vg, level, holding and known, yaw_err)
@@ -365,11 +363,12 @@ class Planner:
         return (t1 - t) * 1e3, (t3 - t2) * 1e3, ((t2 - t1) + (t4 - t3)) * 1e3
 
     def _pulse_decision(self, command: np.ndarray, level: np.ndarray, yaw_cmd: float = 0.0,
-                        yaw_err: float | None = None):
+                        yaw_err: float | None = None, tilt_rad: float = 0.0):
+        """tilt_rad: max |roll|, |pitch| now (PulseConfig.press_tilt_rad)."""
         c, st = self.config, self._state
         t = time.perf_counter()
         delta = pulse_target_body(st[FULL.object_pos], c.pulse_score)
-        if c.pulse.n_trims and not self._trim_decision(command, level, yaw_cmd):
+        if c.pulse.n_trims and not self._trim_decision(command, level, yaw_cmd, tilt_rad):
             return None
         a = self.pulses.build(delta, st[FULL.velocity], level, command[JOINT_TARGETS], self.trim_body, yaw_cmd)
         x = self.full.imagine(st, self._history, a)
@@ -395,7 +394,8 @@ class Planner:
         t2 = time.perf_counter()
         return (t1 - t) * 1e3, 0.0, (t2 - t1) * 1e3
 
-    def _trim_decision(self, command: np.ndarray, level: np.ndarray, yaw_cmd: float = 0.0) -> bool:
+    def _trim_decision(self, command: np.ndarray, level: np.ndarray, yaw_cmd: float = 0.0,
+                       tilt_rad: float = 0.0) -> bool:
         """Move the station-keeping trim (candidates.PulseConfig) to the variant under which the hull,
         started at rest in the present state, is predicted to stay most at rest (mean ‖v̂‖² over the
         last n_end steps, plus PulseConfig.trim_weight ‖trim‖²). From rest, so the hull's present
@@ -412,7 +412,7 @@ class Planner:
         v = x[:, -self.config.pulse_score.n_end:, FULL.velocity]
         still = np.square(v).sum(axis=2).mean(axis=1)
         score = still + self.config.pulse.trim_weight * np.square(self.pulses.trims).sum(axis=1)
-        if self._tilt > self.config.pulse.press_tilt_rad:  # pressed jaws: only a lighter downward push
+        if tilt_rad > self.config.pulse.press_tilt_rad:  # pressed jaws: only a lighter downward push
             lighter = self.pulses.trims[:, 2] < self.trim_body[2] - 1e-9
             if lighter.any():
                 score[~lighter] = np.inf
