@@ -1,0 +1,88 @@
+"""Where one imagine() spends its time: onnxruntime's own profile of a predictor's rollout graph (the
+part after the token split, aquawam_edge.graph_split), by operator type, at one batch and thread.
+
+    .venv/bin/python -m benchmarks.op_profile [--bundle models/aquawam-v1] [--dim 19] [--batch 128] [--runs 200]
+
+Prints the operators onnxruntime runs after its graph optimisations (their count, and each type's
+share of the kernel time). Sessions here are private (profiling is a per-session option), so run it
+in its own process, not beside the runtime's global thread pool.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from aquawam_edge.bundle import load_bundle
+from aquawam_edge.graph_split import split_at_history
+from aquawam_edge.layout import COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, HISTORY, H
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def profile(bundle: Path, dim: int = 19, batch: int = 128, runs: int = 200, threads: int = 1) -> dict:
+    """{"operators": n after optimisation, "kernel_ms_per_run": total, "by_type": {op: (ms, share)}}."""
+    import onnx
+    import onnxruntime as ort
+
+    split = split_at_history(Path(load_bundle(bundle).model_path("predictor", dim)).read_bytes())
+    if split is None:
+        raise SystemExit(f"{bundle}: the predictor_{dim} graph has no cut at its token")
+    with tempfile.TemporaryDirectory(prefix="aquawam-op-profile-") as tmp:
+        def options(profiling: bool) -> ort.SessionOptions:
+            so = ort.SessionOptions()
+            so.intra_op_num_threads, so.inter_op_num_threads = threads, 1
+            so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+            if profiling:
+                so.enable_profiling = True
+                so.profile_file_prefix = str(Path(tmp) / "rollout")
+                so.optimized_model_filepath = str(Path(tmp) / "optimized.onnx")
+            return so
+
+        cpu = ["CPUExecutionProvider"]
+        token = ort.InferenceSession(split.token_model, options(False), providers=cpu)
+        rollout = ort.InferenceSession(split.rollout_model, options(True), providers=cpu)
+        rng = np.random.default_rng(0)
+        history = np.zeros((1, HISTORY, dim + COMMAND_DIM), np.float32)
+        feeds = {"state": np.zeros((1, dim), np.float32),
+                 "actions": (COMMAND_LOW + rng.uniform(size=(batch, H, COMMAND_DIM)) * (COMMAND_HIGH - COMMAND_LOW))
+                 .astype(np.float32),
+                 **dict(zip(split.frontier, token.run(list(split.frontier), {"history": history})))}
+        for _ in range(runs):
+            rollout.run(None, feeds)
+        events = json.loads(Path(rollout.end_profiling()).read_text())
+        n_ops = len(onnx.load(str(Path(tmp) / "optimized.onnx")).graph.node)
+    us = collections.Counter()
+    for e in events:
+        if e.get("cat") == "Node" and e["name"].endswith("_kernel_time"):
+            us[e["args"]["op_name"]] += e["dur"]
+    total = sum(us.values())
+    return {"bundle": str(bundle), "dim": dim, "batch": batch, "runs": runs, "threads": threads, "operators": n_ops,
+            "kernel_ms_per_run": total / runs / 1e3,
+            "by_type": {op: (d / runs / 1e3, d / total) for op, d in us.most_common()}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.op_profile", description=__doc__.splitlines()[0])
+    p.add_argument("--bundle", type=Path, default=ROOT / "models" / "aquawam-v1")
+    p.add_argument("--dim", type=int, choices=(19, 35), default=19)
+    p.add_argument("--batch", type=int, default=128)
+    p.add_argument("--runs", type=int, default=200)
+    p.add_argument("--threads", type=int, default=1)
+    a = p.parse_args(argv)
+    r = profile(a.bundle, a.dim, a.batch, a.runs, a.threads)
+    print(f"{r['bundle']}: predictor_{r['dim']} rollout at B={r['batch']}, {r['threads']} thread(s), {r['runs']} runs: "
+          f"{r['operators']} operators after optimisation, kernels {r['kernel_ms_per_run']:.2f} ms per run "
+          "(profiling adds its own overhead)")
+    for op, (ms, share) in r["by_type"].items():
+        print(f"  {op:24s} {ms:7.3f} ms  {100 * share:5.1f} %")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
