@@ -29,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--held-out", type=float, default=d.held_out_fraction, help="fraction of episodes held out")
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the dev machine has 2 cores)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes: >1 trains the 19-dim lane (predictor, estimator) and the 35-dim lane "
+                             "(predictor, outcome head) side by side, one torch thread each")
     parser.add_argument("--no-play", action="store_true", help="ablation: train without the play episodes")
     parser.add_argument("--no-token", action="store_true", help="ablation: no disturbance token")
     parser.add_argument("--amortized", action="store_true", help="ablation: also train the amortized action head")
@@ -54,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
                       outcome_steps=args.outcome_steps, progress=not args.no_progress)
     es = EpisodeSet.load(args.data)
     scales = tuple(int(s) for s in args.scales.split(","))
-    models, report = train_all(es, cfg, scales)
+    models, report = train_all(es, cfg, scales, workers=args.workers)
     args.out.mkdir(parents=True, exist_ok=True)
     ckpt = args.out / "checkpoint.pt"
     save_checkpoint(ckpt, models, es.fingerprint, {"report": _finite(report)})

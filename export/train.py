@@ -6,6 +6,8 @@ its baselines (constant velocity, nominal network alone, least-squares Fossen-fo
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -399,38 +401,72 @@ def outcome_report(model: OutcomeHead, held: EpisodeSet) -> dict:
     return {"n_closures": int(len(x)), "n_held": int(y.sum()), "auc": a, "target_auc_ge_0_9_met": bool(a >= 0.9)}
 
 
-def train_all(es: EpisodeSet, cfg: TrainConfig, scales=(L.VEHICLE.dim, L.FULL.dim)) -> tuple[dict, dict]:
+def _lane(train: EpisodeSet, held: EpisodeSet, S: int, cfg: TrainConfig, check: Callable[[], None] | None,
+          then: tuple[str, ...], threads: int | None = None) -> tuple[dict, dict]:
+    """One lane of ``train_all``: the predictor at scale S (and its amortized head), then the
+    networks in ``then`` ("estimator" reads this lane's E_φ, "outcome" the full-scale closures)."""
+    if threads is not None:  # a worker process: one lane per core
+        torch.set_num_threads(threads)
+    models, report = {}, {}
+    model, losses = train_predictor(train, S, cfg, check)
+    models[f"predictor_{S}"] = model
+    tr_w, held_w = make_windows(train.at_scale(S)), make_windows(held.at_scale(S))
+    report[f"predictor_{S}"] = {"parameters": count(model), "loss_first": losses[0], "loss_last": losses[-1],
+                                **predictor_report(model, held_w, tr_w)}
+    if cfg.amortized:
+        amo, a_losses = train_amortized(train, S, cfg, check)
+        models[f"amortized_{S}"] = amo
+        report[f"amortized_{S}"] = {"parameters": count(amo), "loss_first": a_losses[0], "loss_last": a_losses[-1]}
+    if "estimator" in then:
+        est, e_losses = train_estimator(train, cfg, model if S == L.VEHICLE.dim else None, check)
+        models["estimator"] = est
+        report["estimator"] = {"parameters": count(est), "loss_first": e_losses[0], "loss_last": e_losses[-1],
+                               "blind": estimator_report(est, held)}
+    if "outcome" in then:
+        out, o_losses = train_outcome(train, cfg, check)
+        models["outcome"] = out
+        report["outcome"] = {"parameters": count(out), "loss_first": o_losses[0], "loss_last": o_losses[-1],
+                             **outcome_report(out, held)}
+    return models, report
+
+
+def train_all(es: EpisodeSet, cfg: TrainConfig, scales=(L.VEHICLE.dim, L.FULL.dim),
+              workers: int = 1) -> tuple[dict, dict]:
     """Everything the bundle needs, from one dataset: (models by name, held-out report).
 
     Models: ``predictor_S`` per scale, ``estimator`` (from the 19-dim E_φ when trained),
     ``outcome`` (full-scale episodes with closures), ``amortized_S`` (cfg.amortized). The dataset's
     fingerprint is checked every ``cfg.verify_every`` steps; a change stops the run.
+
+    The work runs in one lane per scale: the 19-dim predictor then the estimator, the 35-dim
+    predictor then the outcome head. ``workers`` > 1 trains the lanes in that many processes (one
+    torch thread each); every network seeds itself, so the networks do not depend on ``workers``.
     """
     train, held = es.split(cfg.held_out_fraction, cfg.seed)
     check = es.verify
+    scales = tuple(scales)
+    has_outcome = es.state_dim == L.FULL.dim and len(closure_samples(train)[1])
+    est_lane = L.VEHICLE.dim if L.VEHICLE.dim in scales else scales[0]
+    out_lane = L.FULL.dim if L.FULL.dim in scales else scales[-1]
+    jobs = [(S, tuple(n for n, lane in (("estimator", est_lane), ("outcome", out_lane if has_outcome else None))
+                      if lane == S)) for S in scales]
+    if workers > 1 and len(jobs) > 1:
+        ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no forked torch thread pools
+        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=ctx) as pool:
+            futures = [pool.submit(_lane, train, held, S, cfg, check, then, 1) for S, then in jobs]
+            results = [f.result() for f in futures]
+    else:
+        results = [_lane(train, held, S, cfg, check, then) for S, then in jobs]
     models, report = {}, {"dataset_fingerprint": es.fingerprint, "config": dataclasses.asdict(cfg),
                           "episodes": {"train": len(train.episodes), "held_out": len(held.episodes)}}
-    for S in scales:
-        model, losses = train_predictor(train, S, cfg, check)
-        models[f"predictor_{S}"] = model
-        tr_w, held_w = make_windows(train.at_scale(S)), make_windows(held.at_scale(S))
-        report[f"predictor_{S}"] = {"parameters": count(model), "loss_first": losses[0], "loss_last": losses[-1],
-                                    **predictor_report(model, held_w, tr_w)}
-        if cfg.amortized:
-            amo, a_losses = train_amortized(train, S, cfg, check)
-            models[f"amortized_{S}"] = amo
-            report[f"amortized_{S}"] = {"parameters": count(amo), "loss_first": a_losses[0], "loss_last": a_losses[-1]}
-    est, e_losses = train_estimator(train, cfg, models.get(f"predictor_{L.VEHICLE.dim}"), check)
-    models["estimator"] = est
-    report["estimator"] = {"parameters": count(est), "loss_first": e_losses[0], "loss_last": e_losses[-1],
-                           "blind": estimator_report(est, held)}
-    if es.state_dim == L.FULL.dim and len(closure_samples(train)[1]):
-        out, o_losses = train_outcome(train, cfg, check)
-        models["outcome"] = out
-        report["outcome"] = {"parameters": count(out), "loss_first": o_losses[0], "loss_last": o_losses[-1],
-                             **outcome_report(out, held)}
-    else:
+    for m, r in results:
+        models.update(m)
+        report.update(r)
+    order = [f"{kind}_{S}" for S in scales for kind in ("predictor", "amortized")] + ["estimator", "outcome"]
+    models = {k: models[k] for k in order if k in models}
+    if "outcome" not in report:
         report["outcome"] = {"note": "not trained: needs full-scale episodes with recorded closures"}
+    report = {**{k: report[k] for k in report if k not in order}, **{k: report[k] for k in order if k in report}}
     return models, report
 
 

@@ -239,3 +239,17 @@ def test_windows_never_cross_episodes_and_take_is_lazy():
     assert np.array_equal(second.history[0, :, :19], e.states[: L.HISTORY])
     assert np.array_equal(second.future[0], e.states[L.HISTORY + 1 : L.HISTORY + 1 + L.H])
     assert np.array_equal(second.next_state, second.future[:, 0]) and np.array_equal(second.first_action, second.actions[:, 0])
+
+
+def test_train_all_lanes_in_two_processes_give_the_same_networks():
+    """workers=2 trains the 19- and 35-dim lanes in spawned processes; every network seeds itself,
+    so the weights and the report equal the one-process run's."""
+    es = synthetic_episodes(3, 300, 35, seed=7)
+    cfg = _cfg(steps=6, held_out_fraction=0.34)
+    one, rep1 = T.train_all(es, cfg)
+    two, rep2 = T.train_all(es, cfg, workers=2)
+    assert list(one) == list(two) and list(rep1) == list(rep2)
+    for name in one:
+        a, b = one[name].state_dict(), two[name].state_dict()
+        assert all(torch.allclose(a[k], b[k], atol=1e-6) for k in a), name
+    assert rep2["predictor_35"]["loss_last"] == pytest.approx(rep1["predictor_35"]["loss_last"], rel=1e-5)
