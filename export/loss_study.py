@@ -10,8 +10,11 @@ seed) and writes the held-out ``predictor_report``; the nominal network always g
 so the baseline stays equally trained. ``breakdown`` splits the held-out error by episode kind,
 current and thruster efficiency, and measures the floors that the DVL's noise sets, from the true
 body velocity the episodes store: a predictor with perfect dynamics started from the measured v_t,
-and the true future itself, scored against the measured future. ``fit`` compares 20,000 training
-windows with 20,000 held-out ones. Defaults: data/aquawam-v1b (the shipped bundle's), runs/loss_study.
+and the true future itself, scored against the measured future; it also splits the error by the yaw
+turned over the horizon and the current (a current fixed in the world turns in the body frame).
+E9 adds that turning as kinematics (``CurrentKinematics``); its breakdown says how well the token
+knows the current (|ĉ_b| against the episode's |c|). ``fit`` compares 20,000 training
+windows with 20,000 held-out ones. Defaults: data/aquawam-v1b (the study's dataset, the previous bundle's), runs/loss_study.
 Results of 2026-12-15: models/README.md.
 """
 
@@ -45,6 +48,50 @@ VARIANTS = {"E0": (1.0, 0.0, 0.1), "E1": (4.0, 0.0, 0.1), "E2": (1.0, 1.0, 0.1),
 LR = {"E7": 2e-3, "E8": 2e-3}
 TRAIN_SEED = {"E0s1": 1, "E4s1": 1}  # training seed only (init + minibatches); the split stays seed 0
 ENC_DROPOUT = {"E6": 0.0}  # E6: no dropout anywhere (MLPs and E_phi's head)
+VARIANTS["E9"] = (1.0, 0.0, 0.1)
+KINEMATIC_CURRENT = {"E9"}  # E9: the shipped recipe with CurrentKinematics' rotation term
+
+
+class CurrentKinematics(Predictor):
+    """E9: the Predictor plus the one effect of the water that its MLPs would have to learn as a
+    product of two unknowns: the current is fixed in the world, so in the body frame it turns
+    against the vehicle's yaw (FRD: c(ψ0 + Δ) = R_z(Δ)ᵀ c(ψ0)), and the velocity over ground turns
+    with it. A linear head reads ĉ_b (body x, y, m/s) from d_t; every predicted step adds the
+    rotation of ĉ_b by the yaw integrated from the network's own predicted rates since the call
+    began (the call's offsets are from its start, which already carries the earlier turns). The
+    nominal network alone (residual=False) knows no current and gets no term."""
+
+    def __init__(self, config: PredictorConfig) -> None:
+        super().__init__(config)
+        self.current_head = torch.nn.Linear(config.token_dim, 2)
+        torch.nn.init.zeros_(self.current_head.weight)
+        torch.nn.init.zeros_(self.current_head.bias)
+
+    def current_estimate(self, history: torch.Tensor) -> torch.Tensor:
+        """ĉ_b [B, 2] m/s from the history (play's currents are 0–0.15 m/s, hence the 0.1)."""
+        return self.current_head(self.encode(history)) * 0.1
+
+    def imagine(self, state, history, actions, residual: bool = True):
+        B, k = actions.shape[0], self.config.k
+        d = self.encode(history).expand(B, -1)
+        c = self.current_head(d) * 0.1
+        s, psi, out = state.expand(B, -1), torch.zeros(B), []
+        for i in range(self.config.calls):
+            chunk = self.step(s, actions[:, i * k : (i + 1) * k], d, residual)
+            if residual:
+                psi_k = psi[:, None] + torch.cumsum(chunk[..., 5], dim=1) * L.DT_S  # [B, k]
+
+                def turned(a):  # R_z(a)ᵀ ĉ_b, [B, k, 2]
+                    ca, sa = torch.cos(a), torch.sin(a)
+                    cx, cy = c[:, None, 0], c[:, None, 1]
+                    return torch.stack([ca * cx + sa * cy, -sa * cx + ca * cy], dim=-1)
+
+                dv = turned(psi_k) - turned(psi[:, None])
+                chunk = torch.cat([chunk[..., :2] + dv, chunk[..., 2:]], dim=-1)
+                psi = psi_k[:, -1]
+            out.append(chunk)
+            s = chunk[:, -1]
+        return torch.cat(out, dim=1)
 
 
 def end_position_scale(w: Windows) -> np.ndarray:
@@ -78,13 +125,14 @@ def make_loss(vel_weight: float, epos_weight: float, epos_scale: np.ndarray | No
 
 
 def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epos_weight: float, dropout: float,
-                  check=None, encoder_dropout: float = 0.1):
+                  check=None, encoder_dropout: float = 0.1, kinematic: bool = False):
     """train_predictor with the variant's loss and dropout (same seeds, warm-up and nominal weight)."""
     torch.manual_seed(cfg.seed)
     es = train_es.at_scale(S)
     w = make_windows(es)
-    model = Predictor(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dropout,
-                                      encoder_dropout=encoder_dropout))
+    cls = CurrentKinematics if kinematic else Predictor
+    model = cls(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dropout,
+                                encoder_dropout=encoder_dropout))
     model.set_normalization(NormStats.from_episodes(es))
     scale = end_position_scale(w) if epos_weight else None
     ms = make_loss(vel_weight, epos_weight, scale)
@@ -112,7 +160,8 @@ def cmd_train(name: str, steps: int) -> None:
     es, train, held = load_split(cfg)
     tcfg = dataclasses.replace(cfg, seed=TRAIN_SEED.get(name, cfg.seed), lr=LR.get(name, cfg.lr))
     t0 = time.time()
-    model, losses, scale = train_variant(train, tcfg, vw, ew, dr, es.verify, ENC_DROPOUT.get(name, 0.1))
+    model, losses, scale = train_variant(train, tcfg, vw, ew, dr, es.verify, ENC_DROPOUT.get(name, 0.1),
+                                         name in KINEMATIC_CURRENT)
     secs = time.time() - t0
     torch.save(model.state_dict(), OUT / f"{name}.pt")
     tr_w, held_w = make_windows(train.at_scale(S)), make_windows(held.at_scale(S))
@@ -135,8 +184,9 @@ def cmd_train(name: str, steps: int) -> None:
 def _load(name: str) -> Predictor:
     _, _, dr = VARIANTS[name]
     cfg = TrainConfig(progress=False)
-    model = Predictor(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dr,
-                                      encoder_dropout=ENC_DROPOUT.get(name, 0.1)))
+    cls = CurrentKinematics if name in KINEMATIC_CURRENT else Predictor
+    model = cls(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dr,
+                                encoder_dropout=ENC_DROPOUT.get(name, 0.1)))
     model.load_state_dict(torch.load(OUT / f"{name}.pt"))
     return model.eval()
 
@@ -195,6 +245,12 @@ def cmd_breakdown(name: str) -> None:
     out["peak|a|<=0.12"] = _stats(peak <= 0.12, *st)
     out["peak|a| 0.12-0.4"] = _stats((peak > 0.12) & (peak <= 0.4), *st)
     out["peak|a|>0.4"] = _stats(peak > 0.4, *st)
+    # turning in a current: the yaw over the horizon (integrated from the measured rates) by current
+    dpsi = np.abs(hw.future[:, :, L.StateLayout.angular_rate.stop - 1].sum(axis=1) * L.DT_S)
+    for tlo, thi in ((0, 0.02), (0.02, 0.1), (0.1, 0.3), (0.3, 99)):
+        for lo, hi in ((0, 0.05), (0.05, 0.10), (0.10, 1.0)):
+            out[f"|dpsi| {tlo}-{thi}, |current| {lo:.2f}-{hi:.2f}"] = _stats(
+                (dpsi >= tlo) & (dpsi < thi) & (cur >= lo) & (cur < hi), *st)
     for v in out.values():
         if "sq_err_sum" in v:
             v["share_of_pred_sq_err"] = v.pop("sq_err_sum") / float(tot)
@@ -217,6 +273,17 @@ def cmd_breakdown(name: str) -> None:
     horizon = {"rmse_at_k_pred": [rmse(pv[:, k], true[:, k]) for k in (0, 4, 9, 14, 19)],
                "rmse_at_k_nom": [rmse(nv[:, k], true[:, k]) for k in (0, 4, 9, 14, 19)]}
     res = {"name": name, "breakdown": out, "floors": floors, "horizon": horizon}
+    if isinstance(model, CurrentKinematics):  # how well d_t knows the current: |ĉ_b| against |c|
+        with torch.no_grad():
+            c_hat = np.concatenate([np.linalg.norm(model.current_estimate(
+                torch.as_tensor(hw.take(slice(i, i + 2048)).history)).numpy(), axis=1)
+                for i in range(0, len(hw), 2048)])
+        res["current_estimate"] = {"corr_abs": float(np.corrcoef(c_hat, cur)[0, 1]),
+                                   "mean_abs_hat_m_s": float(c_hat.mean()), "mean_abs_true_m_s": float(cur.mean()),
+                                   **{f"median_abs_hat |current| {lo:.2f}-{hi:.2f}":
+                                      float(np.median(c_hat[(cur >= lo) & (cur < hi)]))
+                                      for lo, hi in ((0, 0.05), (0.05, 0.10), (0.10, 1.0))}}
+        print(json.dumps(res["current_estimate"], indent=1))
     (OUT / f"{name}_breakdown.json").write_text(json.dumps(_finite(res), indent=1))
     for k, v in out.items():
         print(f"{k:22s} " + " ".join(f"{kk}={vv:.4g}" if isinstance(vv, float) else f"{kk}={vv}"
