@@ -22,7 +22,9 @@ from pathlib import Path
 from aquawam_edge.cli import main as aquawam
 
 #: The shipped recipe: optimiser steps per network at batch 64, paper widths (384 / 96); sized so
-#: that collect + train + export fit in 60 minutes on the shared 2-core machine.
+#: that collect + train + export fit in 60 minutes on the shared 2-core machine, the two scales'
+#: lanes trained side by side (``--workers``). 8000 predictor steps lower the held-out error by a
+#: tenth and fit the hour too, but flew worse in the closed loop (models/README.md): not shipped.
 RECIPE = {"steps": 1500, "estimator_steps": 1500, "outcome_steps": 1500, "batch_size": 64, "width": 384,
           "token_dim": 96}
 #: The ablations' reduced recipe (the reference is trained with it too, so only the flag differs).
@@ -30,8 +32,10 @@ ABLATION_RECIPE = {"steps": 1200, "estimator_steps": 1, "outcome_steps": 1, "bat
                    "token_dim": 48}
 
 
-def _train_argv(data: Path, out: Path, report: Path, recipe: dict, threads: int, extra=()) -> list[str]:
-    argv = ["train", str(data), "--out", str(out), "--report", str(report), "--threads", str(threads), "--no-progress"]
+def _train_argv(data: Path, out: Path, report: Path, recipe: dict, threads: int, extra=(),
+                workers: int = 1) -> list[str]:
+    argv = ["train", str(data), "--out", str(out), "--report", str(report), "--threads", str(threads),
+            "--workers", str(workers), "--no-progress"]
     for k, v in recipe.items():
         argv += [f"--{k.replace('_', '-')}", str(v)]
     return argv + list(extra)
@@ -54,7 +58,7 @@ def make_bundle(out: Path, data: Path, work: Path, workers: int, threads: int, f
     t_all = time.perf_counter()
     _stage(timings, "collect", ["collect", str(data), "--workers", str(workers), "--no-progress"])
     report = out.parent / "training_report.json"
-    _stage(timings, "train", _train_argv(data, work, report, RECIPE, threads))
+    _stage(timings, "train", _train_argv(data, work, report, RECIPE, threads, workers=workers))
     _stage(timings, "export", ["export", str(work / "checkpoint.pt"), "--out", str(out), "--data", str(data)])
     _stage(timings, "check_bundle", ["check-bundle", str(out)])
     timings["total"] = round(time.perf_counter() - t_all, 1)
@@ -86,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("models/aquawam-v1"), help="bundle folder")
     p.add_argument("--data", type=Path, default=Path("data/aquawam-v1"), help="dataset folder (gitignored)")
     p.add_argument("--work", type=Path, default=Path("runs/aquawam-v1"), help="checkpoints (gitignored)")
-    p.add_argument("--workers", type=int, default=2, help="collection processes")
+    p.add_argument("--workers", type=int, default=2, help="collection processes, and training lanes side by side")
     p.add_argument("--threads", type=int, default=1, help="torch threads for training")
     p.add_argument("--fresh", action="store_true", help="delete the dataset first (default: resume it)")
     p.add_argument("--ablations", action="store_true", help="train the ablation variants on --data instead")
