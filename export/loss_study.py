@@ -14,7 +14,7 @@ and the true future itself, scored against the measured future; it also splits t
 turned over the horizon and the current (a current fixed in the world turns in the body frame).
 E9 adds that turning as kinematics (``CurrentKinematics``); its breakdown says how well the token
 knows the current (|ĉ_b| against the episode's |c|). ``fit`` compares 20,000 training
-windows with 20,000 held-out ones. Defaults: data/aquawam-v1b (the study's dataset, the previous
+windows with 20,000 held-out ones. Defaults: data/aquawam-v1b (the shipped
 bundle's), runs/loss_study.
 Results of 2026-12-15: models/README.md.
 """
