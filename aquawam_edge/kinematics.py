@@ -42,6 +42,17 @@ def rotvec_to_matrix(rv: np.ndarray) -> np.ndarray:
     return out
 
 
+def rotate(rv: np.ndarray, u: np.ndarray, inverse: bool = False) -> np.ndarray:
+    """R u (or Rᵀ u) for rotation vectors rv and vectors u (..., 3), without forming R (Rodrigues:
+    R u = c u + s k × u + (1 − c)(k · u) k; Rᵀ turns by −θ)."""
+    theta = np.sqrt(np.einsum("...i,...i->...", rv, rv))
+    k = rv / np.where(theta < 1e-12, 1.0, theta)[..., None]
+    c, s = np.cos(theta)[..., None], np.sin(theta)[..., None]
+    if inverse:
+        s = -s
+    return c * u + s * np.cross(k, u) + (1.0 - c) * np.einsum("...i,...i->...", k, u)[..., None] * k
+
+
 def matrix_to_rotvec(m: np.ndarray) -> np.ndarray:
     """Inverse of :func:`rotvec_to_matrix` for matrices (..., 3, 3) (angle in [0, π])."""
     m = np.asarray(m, np.float64)
@@ -96,14 +107,13 @@ def track_static_object(position_gripper_m: np.ndarray, rotvec_gripper_rad: np.n
     v_m = 0.5 * (v + v_prev)
     w_m = 0.5 * (w + w_prev) * dt_s  # the turn of each step
     theta = np.cumsum(w_m, axis=1)
-    r_mid = rotvec_to_matrix(theta - 0.5 * w_m)
-    r_end = rotvec_to_matrix(theta)
-    x = np.cumsum((r_mid * v_m[..., None, :]).sum(axis=-1), axis=1) * dt_s
+    x = np.cumsum(rotate(theta - 0.5 * w_m, v_m), axis=1) * dt_s  # Σ R(θ̄) v̄ dt
     p0 = r_bg @ np.asarray(position_gripper_m, np.float64) + lever
-    p_b = (r_end * (p0 - x)[..., :, None]).sum(axis=-2)  # R_kᵀ (p_0 − x_k)
+    p_b = rotate(theta, p0 - x, inverse=True)  # R_kᵀ (p_0 − x_k)
     out_position[:] = (p_b - lever) @ r_bg  # R_bgᵀ (p − lever), row-wise
     if out_rotvec is not None:
         # R_obj_in_gripper(t+k) = R_bgᵀ R_kᵀ R_bg R_rel(t): the hull turned by R_k under it.
+        r_end = rotvec_to_matrix(theta)
         r_rel0 = rotvec_to_matrix(np.asarray(rotvec_gripper_rad, np.float64))
         rel = r_bg.T @ np.swapaxes(r_end, -1, -2) @ (r_bg @ r_rel0)
         out_rotvec[:] = matrix_to_rotvec(rel)

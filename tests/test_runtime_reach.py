@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aquawam_edge.kinematics import matrix_to_rotvec, rotvec_to_matrix, track_static_object
+from aquawam_edge.kinematics import matrix_to_rotvec, rotate, rotvec_to_matrix, track_static_object
 from aquawam_edge.layout import DT_S, FULL, GRIPPER_CLOSED_M, JOINT_TARGETS, H
 from aquawam_edge.planner import Planner, PlannerConfig
 from aquawam_edge.candidates import PulseConfig
@@ -53,6 +53,19 @@ def test_rotation_vectors_round_trip_including_half_turns():
         & np.isclose(np.abs(np.sum(back * rv, axis=1)), angles ** 2, atol=1e-3)
     assert same.all()
     np.testing.assert_allclose(rotvec_to_matrix(back), rotvec_to_matrix(rv), atol=1e-6)
+
+
+def test_rotate_applies_the_rotation_and_its_inverse_without_the_matrix():
+    rng = np.random.default_rng(1)
+    rv = rng.normal(0.0, 0.8, (50, 4, 3))
+    rv[0, 0] = 0.0  # no turn
+    u = rng.normal(size=(50, 4, 3))
+    r = rotvec_to_matrix(rv)
+    np.testing.assert_allclose(rotate(rv, u), (r @ u[..., None])[..., 0], atol=1e-12)
+    np.testing.assert_allclose(rotate(rv, u, inverse=True), (np.swapaxes(r, -1, -2) @ u[..., None])[..., 0],
+                               atol=1e-12)
+    np.testing.assert_array_equal(rotate(rv, u)[0, 0], u[0, 0])
+    np.testing.assert_allclose(rotate(rv, rotate(rv, u), inverse=True), u, atol=1e-12)
 
 
 def test_the_planners_lever_arm_is_the_simulated_gripper_point():
