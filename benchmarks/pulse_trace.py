@@ -2,11 +2,12 @@
 would be after the executed half second, where it was, the trim, the hull's pitch, the chosen command
 and the outcome head's p(hold) (nan where the gripper rule did not ask it).
 
-    .venv/bin/python -m benchmarks.pulse_trace "pick pipe0 shallow" 0 [--no-kinematics] [--no-trim]
+    .venv/bin/python -m benchmarks.pulse_trace "pick pipe0 shallow" 0 [--no-kinematics] [--no-trim] [--dvl-dropout]
 
 ``--no-kinematics`` imagines the object with the network's own object channels
 (``PlannerConfig.object_from_kinematics=False``), ``--no-trim`` uses the paper's pulse set without
-the station-keeping trim (``PulseConfig(trim_steps=())``). Prints one line per pulse decision, then
+the station-keeping trim (``PulseConfig(trim_steps=())``), ``--dvl-dropout`` flies the trial under
+the dropout protocol (the velocity printed is then the one the planner used: the estimator's once blind). Prints one line per pulse decision, then
 a summary: the median error of the chosen future's object offset at t + 0.5 s (the K executed
 steps, whose commands are the plan's) against the recorded one, the largest |trim|, the median pitch, and the verdict.
 """
@@ -23,7 +24,8 @@ from aquawam_edge.mixer import unmix
 from aquawam_edge.planner import PlannerConfig
 
 
-def trace(task: str, trial: int, kinematics: bool = True, trim: bool = True, verbose: bool = True) -> dict:
+def trace(task: str, trial: int, kinematics: bool = True, trim: bool = True, verbose: bool = True,
+          dvl_dropout: bool = False) -> dict:
     import benchmarks.runtime_policy as rp
     from sim.rollout import run_trial
     from sim.tasks.judges import get_judge
@@ -32,7 +34,7 @@ def trace(task: str, trial: int, kinematics: bool = True, trim: bool = True, ver
     base = PlannerConfig()
     cfg = replace(base, object_from_kinematics=kinematics,
                   pulse=base.pulse if trim else replace(base.pulse, trim_steps=()))
-    spec = trial_spec(task, trial)
+    spec = trial_spec(task, trial, "none", dvl_dropout)
     policy = rp.RuntimePolicy(config=cfg)
     states, decisions = [], []
     act = policy.act
@@ -44,7 +46,9 @@ def trace(task: str, trial: int, kinematics: bool = True, trim: bool = True, ver
         states.append(feed.state.copy())
         if len(feed.decisions) > n and np.linalg.norm(np.nan_to_num(feed.state[L.FULL.object_pos], nan=1.0)) < \
                 cfg.reach_radius_m and feed.plan[0, L.JOINT_TARGETS.start] < 0.5 * L.GRIPPER_CLOSED_M:
-            decisions.append((len(states) - 1, feed.state.copy(), planner._future.copy(), feed.plan[0].copy(),
+            seen = feed.state.copy()
+            seen[L.FULL.velocity] = planner._state[L.FULL.velocity]  # the DVL's, or the estimate when blind
+            decisions.append((len(states) - 1, seen, planner._future.copy(), feed.plan[0].copy(),
                               planner.trim_body.copy(), planner._p_last))
         return cmd
 
@@ -78,8 +82,9 @@ def main(argv=None) -> int:
     p.add_argument("--no-kinematics", action="store_true")
     p.add_argument("--no-trim", action="store_true")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--dvl-dropout", action="store_true", help="the DVL dropout protocol (lock lost for good)")
     a = p.parse_args(argv)
-    print(trace(a.task, a.trial, not a.no_kinematics, not a.no_trim, not a.quiet))
+    print(trace(a.task, a.trial, not a.no_kinematics, not a.no_trim, not a.quiet, a.dvl_dropout))
     return 0
 
 
