@@ -22,6 +22,8 @@ from .planner import Decision, Observation, Planner
 #: Sub-goals whose heading the hull must hold (App. C: a node is faced within 0.8 / 0.4 rad, a grasp
 #: aligns the jaws); waypoints and the boat leave the heading to the cruise (it turns toward v_g).
 HEADING_GOALS = ("scan_node", "inspect_node", "grasp")
+#: Sub-goals that move: blind, the planner keeps pace with them instead of braking (planner.Observation).
+MOVING_GOALS = ("follow",)
 
 
 def goal_key(step: Any) -> tuple:
@@ -86,7 +88,8 @@ class ProgramFeed:
             object_visible=self.has_object and bool(np.all(np.isfinite(state[FULL.object_pos]))),
             goal_changed=bool(step.advanced),
             goal_yaw_error_rad=float(step.yaw_error_rad) if step.kind in HEADING_GOALS and step.goal_yaw_rad is not None
-            else None)
+            else None,
+            goal_moving=step.kind in MOVING_GOALS)
 
     def decide(self, step: Any, obs: Observation) -> Decision:
         """One decision for ``step``'s goal (remembered: :meth:`goal_changed` compares with it)."""

@@ -54,7 +54,8 @@ class PlannerConfig:
     """reach_radius_m: pulses within this gripper–object distance (10 cm); grasp_p: close the gripper
     when p(hold) ≥ 0.7; alpha_floor: the least fraction β of its departure from the last DVL decision
     a blind decision keeps, β = floor + (1 − floor) α_t; blind_speed_max_m_s: cap on ‖v_g‖ while blind
-    toward a fixed goal (brake into the estimator's accurate range); attitude_limit_rad: beyond it
+    toward a fixed goal (brake into the estimator's accurate range; not for a moving goal,
+    Observation.goal_moving); attitude_limit_rad: beyond it
     the attitude guard issues only levelling thrust; predicted_speed_limit_m_s: a predicted ‖v‖ above
     it rejects the plan."""
 
@@ -114,6 +115,10 @@ class Observation:
     #: The heading error to the sub-goal's heading (rad, + turns to starboard), None when the
     #: sub-goal names none: the cruise then turns toward v_g and J's spin term is the paper's.
     goal_yaw_error_rad: float | None = None
+    #: The goal moves (a vessel to follow): blind, the hull keeps its pace instead of braking into
+    #: the estimator's accurate speed range, which §3.5 prescribes toward a fixed goal; the trust
+    #: bound still applies.
+    goal_moving: bool = False
 
 
 @dataclass
@@ -224,7 +229,7 @@ class Planner:
                                 t0, started, t_est, blind)
         r1, r2, sc = timing
         plan = self._plan
-        braking = blind and not obs.goal_changed and not in_reach \
+        braking = blind and not obs.goal_changed and not obs.goal_moving and not in_reach \
             and float(np.linalg.norm(state[FULL.velocity])) > c.blind_speed_max_m_s
         bounded = blind and not braking and not in_reach
         if bounded:
@@ -320,7 +325,7 @@ class Planner:
         else:
             vg = np.asarray(obs.goal_velocity_body_m_s, np.float64).copy()
         speed = float(np.linalg.norm(vg))
-        if blind and not obs.goal_changed and speed > c.blind_speed_max_m_s:
+        if blind and not obs.goal_changed and not obs.goal_moving and speed > c.blind_speed_max_m_s:
             vg *= c.blind_speed_max_m_s / speed
         return vg
 

@@ -171,6 +171,21 @@ def test_blind_cruise_brakes_into_the_accurate_speed_range():
     assert speed <= p.config.blind_speed_max_m_s + 0.01 and speed > 0.08
 
 
+def test_blind_cruise_keeps_pace_with_a_moving_goal():
+    """Braking into the accurate range is for a fixed goal (§3.5); a vessel to follow keeps moving."""
+    speeds = {}
+    for moving in (False, True):
+        p, w = _make()
+        for _ in range(12):
+            w.execute(p.decide(w.observe((0.25, 0.0, 0.0))).commands)
+        for _ in range(25):
+            obs = w.observe((0.25, 0.0, 0.0), dvl_valid=False, goal_moving=moving)
+            obs.state[FULL.velocity] = np.nan
+            w.execute(p.decide(obs).commands)
+        speeds[moving] = float(np.linalg.norm(w.state[FULL.velocity]))
+    assert speeds[False] <= 0.16 and speeds[True] > 0.22
+
+
 def test_blind_history_rows_without_dvl_channels_are_filled_before_the_networks():
     p, w = _make()
     obs = w.observe((0.1, 0.0, 0.0), dvl_valid=False)
