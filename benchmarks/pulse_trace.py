@@ -7,9 +7,10 @@ and the outcome head's p(hold) (nan where the gripper rule did not ask it).
 ``--no-kinematics`` imagines the object with the network's own object channels
 (``PlannerConfig.object_from_kinematics=False``), ``--no-trim`` uses the paper's pulse set without
 the station-keeping trim (``PulseConfig(trim_steps=())``), ``--dvl-dropout`` flies the trial under
-the dropout protocol (the velocity printed is then the one the planner used: the estimator's once blind). Prints one line per pulse decision, then
-a summary: the median error of the chosen future's object offset at t + 0.5 s (the K executed
-steps, whose commands are the plan's) against the recorded one, the largest |trim|, the median pitch, and the verdict.
+the dropout protocol (the velocity printed is then the one the planner used: the estimator's once
+blind). Prints one line per pulse decision, then a summary: the median error of the chosen
+future's object offset at t + 0.5 s (the K executed steps, whose commands are the plan's) against
+the recorded one, the largest |trim|, the median pitch, and the verdict.
 """
 
 from __future__ import annotations
