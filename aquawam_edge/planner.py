@@ -208,7 +208,9 @@ class Planner:
             self.dr.observe_altitude(float(state[FULL.altitude]), float(state[FULL.depth]))
         self._was_blind = blind
         known = self._object(obs, roll, pitch, yaw)
-        vg = self._goal_velocity(obs, blind, roll, pitch, yaw)
+        # §3.5: blind toward a fixed goal, brake into the estimator's accurate speed range.
+        slow = blind and not obs.goal_changed and not obs.goal_moving
+        vg = self._goal_velocity(obs, slow, roll, pitch, yaw)
         level = levelling_command(roll, pitch, float(state[3]), float(state[4]), c.cruise.level_gain,
                                   c.cruise.level_rate_gain)
         command = self._history[-1, S_FULL:]
@@ -229,8 +231,7 @@ class Planner:
                                 t0, started, t_est, blind)
         r1, r2, sc = timing
         plan = self._plan
-        braking = blind and not obs.goal_changed and not obs.goal_moving and not in_reach \
-            and float(np.linalg.norm(state[FULL.velocity])) > c.blind_speed_max_m_s
+        braking = slow and not in_reach and float(np.linalg.norm(state[FULL.velocity])) > c.blind_speed_max_m_s
         bounded = blind and not braking and not in_reach
         if bounded:
             # Trust bound (§3.5): depart from the last DVL plan, continued in time, by at most β.
@@ -316,7 +317,8 @@ class Planner:
         rows[:] = np.where(np.isfinite(rows), rows, state[FULL.object_pos.start:FULL.object_rot.stop])
         return True
 
-    def _goal_velocity(self, obs: Observation, blind: bool, roll: float, pitch: float, yaw: float) -> np.ndarray:
+    def _goal_velocity(self, obs: Observation, slow: bool, roll: float, pitch: float, yaw: float) -> np.ndarray:
+        """v_g toward the waypoint (dead-reckoned) or as given; ``slow``: capped at blind_speed_max_m_s."""
         c = self.config
         if obs.waypoint_ned_m is not None:
             r = self.dr.reanchor(obs.waypoint_ned_m, roll, pitch, yaw)
@@ -325,7 +327,7 @@ class Planner:
         else:
             vg = np.asarray(obs.goal_velocity_body_m_s, np.float64).copy()
         speed = float(np.linalg.norm(vg))
-        if blind and not obs.goal_changed and not obs.goal_moving and speed > c.blind_speed_max_m_s:
+        if slow and speed > c.blind_speed_max_m_s:
             vg *= c.blind_speed_max_m_s / speed
         return vg
 

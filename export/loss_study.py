@@ -51,6 +51,8 @@ TRAIN_SEED = {"E0s1": 1, "E4s1": 1}  # training seed only (init + minibatches); 
 ENC_DROPOUT = {"E6": 0.0}  # E6: no dropout anywhere (MLPs and E_phi's head)
 VARIANTS["E9"] = (1.0, 0.0, 0.1)
 KINEMATIC_CURRENT = {"E9"}  # E9: the shipped recipe with CurrentKinematics' rotation term
+_CURRENT_SCALE = 0.1  # ĉ_b's head outputs in units of 0.1 m/s: play's currents are 0–0.15 m/s
+_YAW_RATE = L.StateLayout.angular_rate.stop - 1
 
 
 class CurrentKinematics(Predictor):
@@ -69,25 +71,26 @@ class CurrentKinematics(Predictor):
         torch.nn.init.zeros_(self.current_head.bias)
 
     def current_estimate(self, history: torch.Tensor) -> torch.Tensor:
-        """ĉ_b [B, 2] m/s from the history (play's currents are 0–0.15 m/s, hence the 0.1)."""
-        return self.current_head(self.encode(history)) * 0.1
+        """ĉ_b [B, 2] m/s from the history."""
+        return self.current_head(self.encode(history)) * _CURRENT_SCALE
+
+    @staticmethod
+    def _turned(c: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+        """R_z(yaw)ᵀ ĉ_b: c [B, 2], yaw [B, k] → [B, k, 2]."""
+        cy, sy = torch.cos(yaw), torch.sin(yaw)
+        cx_, cy_ = c[:, None, 0], c[:, None, 1]
+        return torch.stack([cy * cx_ + sy * cy_, -sy * cx_ + cy * cy_], dim=-1)
 
     def imagine(self, state, history, actions, residual: bool = True):
         B, k = actions.shape[0], self.config.k
         d = self.encode(history).expand(B, -1)
-        c = self.current_head(d) * 0.1
+        c = self.current_head(d) * _CURRENT_SCALE
         s, psi, out = state.expand(B, -1), torch.zeros(B), []
         for i in range(self.config.calls):
             chunk = self.step(s, actions[:, i * k : (i + 1) * k], d, residual)
             if residual:
-                psi_k = psi[:, None] + torch.cumsum(chunk[..., 5], dim=1) * L.DT_S  # [B, k]
-
-                def turned(a):  # R_z(a)ᵀ ĉ_b, [B, k, 2]
-                    ca, sa = torch.cos(a), torch.sin(a)
-                    cx, cy = c[:, None, 0], c[:, None, 1]
-                    return torch.stack([ca * cx + sa * cy, -sa * cx + ca * cy], dim=-1)
-
-                dv = turned(psi_k) - turned(psi[:, None])
+                psi_k = psi[:, None] + torch.cumsum(chunk[..., _YAW_RATE], dim=1) * L.DT_S  # [B, k]
+                dv = self._turned(c, psi_k) - self._turned(c, psi[:, None])
                 chunk = torch.cat([chunk[..., :2] + dv, chunk[..., 2:]], dim=-1)
                 psi = psi_k[:, -1]
             out.append(chunk)
@@ -247,7 +250,7 @@ def cmd_breakdown(name: str) -> None:
     out["peak|a| 0.12-0.4"] = _stats((peak > 0.12) & (peak <= 0.4), *st)
     out["peak|a|>0.4"] = _stats(peak > 0.4, *st)
     # turning in a current: the yaw over the horizon (integrated from the measured rates) by current
-    dpsi = np.abs(hw.future[:, :, L.StateLayout.angular_rate.stop - 1].sum(axis=1) * L.DT_S)
+    dpsi = np.abs(hw.future[:, :, _YAW_RATE].sum(axis=1) * L.DT_S)
     for tlo, thi in ((0, 0.02), (0.02, 0.1), (0.1, 0.3), (0.3, 99)):
         for lo, hi in ((0, 0.05), (0.05, 0.10), (0.10, 1.0)):
             out[f"|dpsi| {tlo}-{thi}, |current| {lo:.2f}-{hi:.2f}"] = _stats(

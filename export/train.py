@@ -446,10 +446,11 @@ def train_all(es: EpisodeSet, cfg: TrainConfig, scales=(L.VEHICLE.dim, L.FULL.di
     check = es.verify
     scales = tuple(scales)
     has_outcome = es.state_dim == L.FULL.dim and len(closure_samples(train)[1])
-    est_lane = L.VEHICLE.dim if L.VEHICLE.dim in scales else scales[0]
-    out_lane = L.FULL.dim if L.FULL.dim in scales else scales[-1]
-    jobs = [(S, tuple(n for n, lane in (("estimator", est_lane), ("outcome", out_lane if has_outcome else None))
-                      if lane == S)) for S in scales]
+    then: dict[int, tuple[str, ...]] = {S: () for S in scales}
+    then[L.VEHICLE.dim if L.VEHICLE.dim in scales else scales[0]] += ("estimator",)
+    if has_outcome:
+        then[L.FULL.dim if L.FULL.dim in scales else scales[-1]] += ("outcome",)
+    jobs = list(then.items())
     if workers > 1 and len(jobs) > 1:
         ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: no forked torch thread pools
         with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=ctx) as pool:
