@@ -171,7 +171,7 @@ def cmd_train(name: str, steps: int) -> None:
     tr_w, held_w = make_windows(train.at_scale(S)), make_windows(held.at_scale(S))
     r = predictor_report(model, held_w, tr_w)
     a = r["all"]
-    res = {"name": name, "steps": steps, "train_seed": tcfg.seed, "lr": tcfg.lr,
+    res = {"name": name, "steps": steps, "train_windows": len(tr_w), "train_seed": tcfg.seed, "lr": tcfg.lr,
            "encoder_dropout": ENC_DROPOUT.get(name, 0.1), "vel_weight": vw, "epos_weight": ew, "dropout": dr,
            "epos_scale_m": None if scale is None else scale.tolist(), "train_seconds": secs,
            "loss_first": losses[0], "loss_last": float(np.mean(losses[-50:])),
@@ -284,9 +284,10 @@ def cmd_breakdown(name: str) -> None:
                 for i in range(0, len(hw), 2048)])
         res["current_estimate"] = {"corr_abs": float(np.corrcoef(c_hat, cur)[0, 1]),
                                    "mean_abs_hat_m_s": float(c_hat.mean()), "mean_abs_true_m_s": float(cur.mean()),
-                                   **{f"median_abs_hat |current| {lo:.2f}-{hi:.2f}":
-                                      float(np.median(c_hat[(cur >= lo) & (cur < hi)]))
-                                      for lo, hi in ((0, 0.05), (0.05, 0.10), (0.10, 1.0))}}
+                                   **{f"{what} |current| {lo:.2f}-{hi:.2f}": float(f(x[(cur >= lo) & (cur < hi)]))
+                                      for lo, hi in ((0, 0.05), (0.05, 0.10), (0.10, 1.0))
+                                      for what, f, x in (("median_abs_hat", np.median, c_hat),
+                                                         ("mean_abs_true", np.mean, cur))}}
         print(json.dumps(res["current_estimate"], indent=1))
     (OUT / f"{name}_breakdown.json").write_text(json.dumps(_finite(res), indent=1))
     for k, v in out.items():
