@@ -56,7 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{r['trials']} trials in both runs")
     for f, c in r["families"].items():
         print(f"  {f:14s} {c['a']:4d} -> {c['b']:4d} of {c['n']}")
-    print(f"B lost {len(r['lost'])} and gained {len(r['gained'])} trials: two-sided sign test p = {r['sign_test_p']:.3f}")
+    print(f"B lost {len(r['lost'])} and gained {len(r['gained'])} trials: "
+          f"two-sided sign test p = {r['sign_test_p']:.3f}")
     for f, s in r.get("successes_before_s", {}).items():
         print(f"  {f:14s} successes ending within {a.before:g} s: A {s['a']}, B {s['b']}")
     for k in r["lost"]:
