@@ -51,6 +51,8 @@ TRAIN_SEED = {"E0s1": 1, "E4s1": 1}  # training seed only (init + minibatches); 
 ENC_DROPOUT = {"E6": 0.0}  # E6: no dropout anywhere (MLPs and E_phi's head)
 VARIANTS["E9"] = (1.0, 0.0, 0.1)
 KINEMATIC_CURRENT = {"E9"}  # E9: the shipped recipe with CurrentKinematics' rotation term
+VARIANTS["E10"] = VARIANTS["E11"] = (1.0, 0.0, 0.1)
+HISTORY_STEPS = {"E10": 48, "E11": 96}  # E10, E11: the shipped recipe on a longer history (4.8, 9.6 s)
 _CURRENT_SCALE = 0.1  # ĉ_b's head outputs in units of 0.1 m/s: play's currents are 0–0.15 m/s
 _YAW_RATE = L.StateLayout.angular_rate.stop - 1
 
@@ -129,11 +131,12 @@ def make_loss(vel_weight: float, epos_weight: float, epos_scale: np.ndarray | No
 
 
 def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epos_weight: float, dropout: float,
-                  check=None, encoder_dropout: float = 0.1, kinematic: bool = False):
-    """train_predictor with the variant's loss and dropout (same seeds, warm-up and nominal weight)."""
+                  check=None, encoder_dropout: float = 0.1, kinematic: bool = False, history: int = L.HISTORY):
+    """train_predictor with the variant's loss, dropout and history length (same seeds, warm-up and
+    nominal weight)."""
     torch.manual_seed(cfg.seed)
     es = train_es.at_scale(S)
-    w = make_windows(es)
+    w = make_windows(es, history=history)
     cls = CurrentKinematics if kinematic else Predictor
     model = cls(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dropout,
                                 encoder_dropout=encoder_dropout))
@@ -158,20 +161,42 @@ def load_split(cfg: TrainConfig):
     return es, train, held
 
 
-def cmd_train(name: str, steps: int) -> None:
+def same_rows(w: Windows, history: int) -> Windows:
+    """The windows at the same rows t with a different history length (≤ the one they were made with)."""
+    if history > w.n_history:
+        raise ValueError(f"same_rows: {history} history steps from windows made with {w.n_history}")
+    return Windows(w.rows, w._s, w._a, history, w.horizon)
+
+
+def _reference_report(path: Path, held_w: Windows, tr_w: Windows) -> dict:
+    """An E0-recipe predictor saved at ``path``, on the rows of held_w with its own 16-step history."""
+    cfg = TrainConfig(progress=False)
+    ref = Predictor(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=0.1))
+    ref.load_state_dict(torch.load(path))
+    r = predictor_report(ref.eval(), same_rows(held_w, L.HISTORY), tr_w)
+    return {"path": str(path), "rmse_predictor": r["all"]["predictor"]["velocity_rmse_2s_m_s"],
+            "rmse_nominal_only": r["all"]["nominal_only"]["velocity_rmse_2s_m_s"],
+            "ratio": r["ratio_to_best_baseline"], "pulse_median_m": r["pulse_end_position_error_m"]["median"]}
+
+
+def cmd_train(name: str, steps: int, reference: Path | None = None) -> None:
+    """reference: a 16-step predictor (E0's .pt) to score on the same held-out rows, for a variant
+    with a longer history (whose windows start later in each episode)."""
     vw, ew, dr = VARIANTS[name]
+    hist = HISTORY_STEPS.get(name, L.HISTORY)
     cfg = TrainConfig(steps=steps, progress=False)
     es, train, held = load_split(cfg)
     tcfg = dataclasses.replace(cfg, seed=TRAIN_SEED.get(name, cfg.seed), lr=LR.get(name, cfg.lr))
     t0 = time.time()
     model, losses, scale = train_variant(train, tcfg, vw, ew, dr, es.verify, ENC_DROPOUT.get(name, 0.1),
-                                         name in KINEMATIC_CURRENT)
+                                         name in KINEMATIC_CURRENT, hist)
     secs = time.time() - t0
     torch.save(model.state_dict(), OUT / f"{name}.pt")
-    tr_w, held_w = make_windows(train.at_scale(S)), make_windows(held.at_scale(S))
+    tr_w, held_w = make_windows(train.at_scale(S), history=hist), make_windows(held.at_scale(S), history=hist)
     r = predictor_report(model, held_w, tr_w)
     a = r["all"]
-    res = {"name": name, "steps": steps, "train_windows": len(tr_w), "train_seed": tcfg.seed, "lr": tcfg.lr,
+    res = {"name": name, "steps": steps, "history_steps": hist, "train_windows": len(tr_w),
+           "held_windows": len(held_w), "train_seed": tcfg.seed, "lr": tcfg.lr,
            "encoder_dropout": ENC_DROPOUT.get(name, 0.1), "vel_weight": vw, "epos_weight": ew, "dropout": dr,
            "epos_scale_m": None if scale is None else scale.tolist(), "train_seconds": secs,
            "loss_first": losses[0], "loss_last": float(np.mean(losses[-50:])),
@@ -181,6 +206,8 @@ def cmd_train(name: str, steps: int) -> None:
            "small_rmse_predictor": r["small_commands"]["predictor"]["velocity_rmse_2s_m_s"],
            "small_rmse_nominal": r["small_commands"]["nominal_only"]["velocity_rmse_2s_m_s"],
            "report": r}
+    if reference is not None:
+        res["reference_same_rows"] = _reference_report(reference, held_w, tr_w)
     (OUT / f"{name}.json").write_text(json.dumps(_finite(res), indent=1))
     print(json.dumps({k: v for k, v in _finite(res).items() if k != "report"}, indent=1))
 
@@ -215,7 +242,8 @@ def cmd_breakdown(name: str) -> None:
     _, train, held = load_split(cfg)
     model = _load(name)
     h19 = held.at_scale(S)
-    tr_w, hw = make_windows(train.at_scale(S)), make_windows(h19)
+    hist = HISTORY_STEPS.get(name, L.HISTORY)
+    tr_w, hw = make_windows(train.at_scale(S), history=hist), make_windows(h19, history=hist)
     true = hw.future[:, :, _VEL]
     pv, nv = predicted_velocity(model, hw), predicted_velocity(model, hw, residual=False)
     fv, cv = FossenLinear().fit(tr_w).velocity(hw), constant_velocity(hw)
@@ -323,10 +351,12 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=1500)
     p.add_argument("--data", type=Path, default=DATA, help="episodes (default data/aquawam-v1b)")
     p.add_argument("--out", type=Path, default=OUT, help="results folder (default runs/loss_study)")
+    p.add_argument("--reference", type=Path, default=None,
+                   help="train: an E0 .pt to score on the same held-out rows (for E10/E11's longer history)")
     a = p.parse_args()
     OUT, DATA = a.out, a.data
     OUT.mkdir(parents=True, exist_ok=True)
-    {"train": lambda: cmd_train(a.name, a.steps), "breakdown": lambda: cmd_breakdown(a.name),
+    {"train": lambda: cmd_train(a.name, a.steps, a.reference), "breakdown": lambda: cmd_breakdown(a.name),
      "fit": lambda: cmd_fit(a.name)}[a.cmd]()
 
 

@@ -51,3 +51,21 @@ def test_no_turn_or_no_residual_means_no_term():
     assert torch.allclose(m.imagine(*args)[..., :2], torch.zeros(3, L.H, 2), atol=1e-7)
     m = _constant_turn(0.3, (0.1, 0.05))
     assert torch.allclose(m.imagine(*args, residual=False)[..., :2], torch.zeros(3, L.H, 2), atol=1e-7)
+
+
+def test_a_longer_history_variant_is_scored_on_the_same_rows_as_the_16_step_reference():
+    from export.dataset import make_windows, synthetic_episodes
+    from export.loss_study import same_rows
+
+    es = synthetic_episodes(n=3, steps=120, seed=1)
+    long = make_windows(es, history=48)
+    short = same_rows(long, L.HISTORY)
+    assert np.array_equal(short.rows, long.rows) and len(short) == len(long)
+    # the 16-step history is the last 16 steps of the 48-step one; state, actions, future are the same
+    np.testing.assert_array_equal(short.history, long.history[:, -L.HISTORY:])
+    np.testing.assert_array_equal(short.future, long.future)
+    np.testing.assert_array_equal(short.actions, long.actions)
+    # every such row is also a row of the 16-step windows, which start earlier in each episode
+    assert set(long.rows) < set(make_windows(es).rows)
+    with pytest.raises(ValueError, match="48 history steps"):
+        same_rows(short, 48)
