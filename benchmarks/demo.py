@@ -30,10 +30,12 @@ ROOT = Path(__file__).resolve().parents[1]
 SETTLE_S = 0.5
 
 
-def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, limit_s: float | None = None) -> dict:
+def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, limit_s: float | None = None,
+                     shards: int | None = None) -> dict:
     """Fly ``task`` #``trial`` through the real-time SITL; ``kind``: "goto" (waypoints) or "grasp"
     (the task program with the arm and the object on the wire); ``limit_s``: wall seconds at most
-    (None: the trial's episode length, where the judge stops looking)."""
+    (None: the trial's episode length, where the judge stops looking); ``shards``: the predictors'
+    batch shards (None: the runtime's default, imagination.DEFAULT_SHARDS)."""
     from aquawam_edge.run_cli import build_program_source, build_source
     from benchmarks.eval_tasks import plot_trace
     from firmware_bridge.bridge import ARM_TELEMETRY_RATES_HZ, Bridge, BridgeConfig
@@ -47,10 +49,11 @@ def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, l
     spec = trial_spec(task, trial)
     limit_s = spec.episode_s if limit_s is None else limit_s
     if kind == "goto":
-        source = build_source(bundle, [g.position_ned_m for g in spec.subgoals], spec.subgoals[0].rule.v_max_m_s)
+        source = build_source(bundle, [g.position_ned_m for g in spec.subgoals], spec.subgoals[0].rule.v_max_m_s,
+                              shards)
         config, done = BridgeConfig(), (lambda: source.goal.done)
     elif kind == "grasp":
-        source = build_program_source(bundle, task, trial)
+        source = build_program_source(bundle, task, trial, shards=shards)
         # thruster passthrough: pilot input rebuilds the planner's 8 values through the mixer, off by
         # up to 0.14 (p90 0.06) within reach, where the jaws' window is ±0.7 cm
         config = BridgeConfig(command=CommandConfig(mode="thrusters"),
@@ -109,6 +112,8 @@ def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, l
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from aquawam_edge.run_cli import _positive_int
+
     p.add_argument("--bundle", default=str(ROOT / "models" / "aquawam-v1"))
     p.add_argument("--goto", default="goto charge station", help="goto task flown over MAVLink")
     p.add_argument("--grasp", default="pick red shallow", help="grasp task flown over MAVLink")
@@ -116,6 +121,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=float, default=None,
                    help="wall seconds per flight at most (default: the trial's episode length, 180 s)")
     p.add_argument("--out", type=Path, default=Path("out") / "demo")
+    p.add_argument("--shards", type=_positive_int, default=None,
+                   help="cores each imagine() uses: the predictors' batch shards (default: 2 where there are two)")
 
 
 def _print(name: str, r: dict) -> None:
@@ -131,10 +138,10 @@ def run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     where = "MAVLink (UDP) + A50 DVL (TCP), real time; a ground station on UDP 14550 sees it"
     print(f"[demo] {args.goto!r} over {where}")
-    goto = fly_over_mavlink("goto", args.goto, args.trial, args.bundle, args.out, args.limit)
+    goto = fly_over_mavlink("goto", args.goto, args.trial, args.bundle, args.out, args.limit, args.shards)
     _print("goto", goto)
     print(f"[demo] {args.grasp!r} over {where}; object pose and encoders on MAVLink")
-    grasp = fly_over_mavlink("grasp", args.grasp, args.trial, args.bundle, args.out, args.limit)
+    grasp = fly_over_mavlink("grasp", args.grasp, args.trial, args.bundle, args.out, args.limit, args.shards)
     _print("grasp", grasp)
     report = {"goto_over_mavlink": goto, "grasp_over_mavlink": grasp}
     (args.out / "demo.json").write_text(json.dumps(report, indent=1, default=str) + "\n")
