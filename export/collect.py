@@ -24,10 +24,15 @@ from aquawam_edge.atomic import atomic_write, atomic_write_text
 from export.dataset import EpisodeSet
 
 #: first benchmark trial of each kind (the evaluation uses 0–39; these ranges never meet it)
-TRIAL0 = {"demo": 1000, "play_ou": 10000, "play_scenes": 20000, "play_deploy": 30000, "play_grasp": 40000}
+TRIAL0 = {"demo": 1000, "play_ou": 10000, "play_scenes": 20000, "play_deploy": 30000, "play_grasp": 40000,
+          "blind": 50000}
 SETTINGS_FILE = "generator.json"
-DEFAULT_COUNTS = {"play_ou": 60, "play_scenes": 40, "play_deploy": 40, "play_grasp": 480, "demo": 60}
-DEFAULT_SECONDS = {"play_ou": 90.0, "play_scenes": 90.0, "play_deploy": 90.0, "play_grasp": 40.0, "demo": 180.0}
+DEFAULT_COUNTS = {"play_ou": 60, "play_scenes": 40, "play_deploy": 40, "play_grasp": 480, "demo": 60, "blind": 0}
+DEFAULT_SECONDS = {"play_ou": 90.0, "play_scenes": 90.0, "play_deploy": 90.0, "play_grasp": 40.0, "demo": 180.0,
+                   "blind": 60.0}
+#: Kinds added after collections were made: left out of the settings while their count is 0, so
+#: those collections keep their settings (and resume). ``blind`` flies a bundle (blind_bundle).
+LATER_KINDS = ("blind",)
 
 
 class SettingsMismatchError(ValueError):
@@ -37,8 +42,9 @@ class SettingsMismatchError(ValueError):
 @dataclass(frozen=True)
 class CollectConfig:
     """counts: episodes per kind (``play_ou``, ``play_scenes``, ``play_deploy``, ``play_grasp``,
-    ``demo``); seconds: the longest episode per kind (s; a demo runs its task to the end);
-    seed: the root of every episode's seed; disturbance: play's currents and efficiencies."""
+    ``demo``, ``blind``); seconds: the longest episode per kind (s; a demo runs its task to the end);
+    seed: the root of every episode's seed; disturbance: play's currents and efficiencies;
+    blind_bundle: the bundle whose runtime flies the ``blind`` episodes (export.play.blind)."""
 
     counts: dict = field(default_factory=lambda: dict(DEFAULT_COUNTS))
     seconds: dict = field(default_factory=lambda: dict(DEFAULT_SECONDS))
@@ -47,6 +53,7 @@ class CollectConfig:
     thruster3: tuple = (0.4, 1.0)
     others: tuple = (0.7, 1.0)
     p_nominal: float = 0.25
+    blind_bundle: str = ""
 
     def __post_init__(self) -> None:
         unknown = set(self.counts) - set(TRIAL0)
@@ -60,12 +67,39 @@ class CollectConfig:
         object.__setattr__(self, "seconds", {k: float(self.seconds.get(k, DEFAULT_SECONDS[k])) for k in TRIAL0})
         if any(self.seconds[k] < 5.0 for k, n in self.counts.items() if n > 0):
             raise ValueError(f"episodes must last at least 5 s (16 history + 20 horizon steps), got {self.seconds}")
+        if self.counts["blind"] and not self.blind_bundle:
+            raise ValueError("blind flights need the bundle that flies them (blind_bundle)")
 
     def settings(self) -> dict:
-        """The JSON-able settings recorded in generator.json (and hashed into the fingerprint)."""
+        """The JSON-able settings recorded in generator.json (and hashed into the fingerprint). Blind
+        flights record their bundle's path and identity (``bundle_identity``)."""
         d = dataclasses.asdict(self)
         d["thruster3"], d["others"] = list(self.thruster3), list(self.others)
+        for k in LATER_KINDS:
+            if not d["counts"][k]:
+                del d["counts"][k], d["seconds"][k]
+        if d["counts"].get("blind"):
+            d["blind_bundle_files_sha256"] = bundle_identity(self.blind_bundle)
+        else:
+            del d["blind_bundle"]
         return {"generator": "export.collect", "format": 1, **d}
+
+
+def bundle_identity(folder: str | Path) -> str:
+    """SHA-256 over a bundle's files and their SHA-256 as its manifest lists them: the same networks
+    give the same identity, whenever they were exported (the manifest's own bytes carry a time)."""
+    manifest = Path(folder) / "manifest.json"
+    if not manifest.is_file():
+        raise FileNotFoundError(f"blind flights: no bundle at {folder} ({manifest} is missing)")
+    files = json.loads(manifest.read_text())["files"]
+    listing = sorted((name, f["sha256"] if isinstance(f, dict) else f) for name, f in files.items())
+    return hashlib.sha256(json.dumps(listing).encode()).hexdigest()
+
+
+def config_from_settings(settings: dict) -> CollectConfig:
+    """The CollectConfig that a generator.json's settings were made from."""
+    names = {f.name for f in dataclasses.fields(CollectConfig)}
+    return CollectConfig(**{k: v for k, v in settings.items() if k in names})
 
 
 def plan(cfg: CollectConfig) -> list[tuple[str, str, int]]:
@@ -93,38 +127,58 @@ def _job(args: tuple[dict, str, str, int, str]) -> tuple[str, int, int]:
     from export.play import GENERATORS, Disturbance  # noqa: PLC0415 - sim is imported in the workers
 
     settings, name, kind, trial, out = args
-    cfg = CollectConfig(**{k: v for k, v in settings.items() if k not in ("generator", "format")})
+    cfg = config_from_settings(settings)
     rng = np.random.default_rng(episode_seed(cfg, name))
     dist = Disturbance(cfg.current_max_m_s, tuple(cfg.thruster3), tuple(cfg.others), cfg.p_nominal)
-    ep = GENERATORS[kind](rng, dist, trial, float(cfg.seconds.get(kind, 60.0)))
+    extra = {"bundle": cfg.blind_bundle} if kind == "blind" else {}
+    ep = GENERATORS[kind](rng, dist, trial, float(cfg.seconds.get(kind, 60.0)), **extra)
     write_atomic(Path(out) / f"{name}.npz", ep)
     return name, len(ep["states"]), len(ep["closure_steps"])
 
 
-def _check_settings(out: Path, settings: dict) -> None:
+def _extends(old: dict, new: dict) -> bool:
+    """``new`` plans every episode of ``old`` with the same settings, and more: counts grown (or a
+    kind added, with its duration and, for blind flights, their bundle), nothing else changed."""
+    added = {"blind_bundle", "blind_bundle_files_sha256"} - set(old)
+    if {k: v for k, v in new.items() if k not in ("counts", "seconds") and k not in added} != \
+            {k: v for k, v in old.items() if k not in ("counts", "seconds")}:
+        return False
+    oc, nc, os_, ns = old["counts"], new["counts"], old["seconds"], new["seconds"]
+    return all(nc.get(k, 0) >= n and ns.get(k) == os_[k] for k, n in oc.items() if n) and set(os_) <= set(ns)
+
+
+def _check_settings(out: Path, settings: dict, extend: bool = False) -> None:
+    """extend: accept settings that plan more episodes than the folder's (``_extends``) and record
+    them; the episodes already there keep their names and content (each is a function of its name)."""
     path = out / SETTINGS_FILE
     if path.exists():
         old = json.loads(path.read_text())
-        if old != settings:
-            diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
-            raise SettingsMismatchError(f"{out} was collected with other settings (differing: {diff}); "
-                                        f"resume with the same ones or collect into a new folder")
+        if old == settings:
+            return
+        if extend and _extends(old, settings):
+            atomic_write_text(path, json.dumps(settings, indent=1, sort_keys=True))
+            return
+        diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
+        hint = "" if extend else " (--extend adds episodes to a collection)"
+        raise SettingsMismatchError(f"{out} was collected with other settings (differing: {diff}); "
+                                    f"resume with the same ones or collect into a new folder{hint}")
     else:
         atomic_write_text(path, json.dumps(settings, indent=1, sort_keys=True))
 
 
 def collect(out: str | Path, cfg: CollectConfig, workers: int = 1, progress: bool = True,
-            limit: int | None = None) -> dict:
+            limit: int | None = None, extend: bool = False) -> dict:
     """Collect (or resume) into ``out``; returns a summary with both fingerprints.
 
     limit: stop after this many new episodes (for tests and partial runs); the plan is unchanged.
+    extend: the folder may hold a smaller collection with otherwise equal settings (``_extends``).
     """
     from tqdm import tqdm  # noqa: PLC0415
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     settings = cfg.settings()
-    _check_settings(out, settings)
+    _check_settings(out, settings, extend)
     for stale in out.glob(".*.tmp.npz"):  # a killed writer's temporary: never an episode
         stale.unlink()
     todo = [(n, k, t) for n, k, t in plan(cfg) if not (out / f"{n}.npz").exists()]
@@ -165,6 +219,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds-json", default="{}",
                         help='longest duration per kind, s, as JSON (e.g. \'{"play_ou": 6}\'; after --seconds-scale)')
     parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--blind-bundle", default="models/aquawam-v1",
+                        help="the bundle whose runtime flies the --blind episodes (its DVL withheld)")
+    parser.add_argument("--extend", action="store_true",
+                        help="add episodes to an existing collection (larger counts, otherwise the same settings)")
     parser.add_argument("--workers", type=int, default=1, help="parallel simulator processes")
     parser.add_argument("--limit", type=int, help="stop after this many new episodes")
     parser.add_argument("--no-progress", action="store_true")
@@ -175,12 +233,13 @@ def config_from_args(args: argparse.Namespace) -> CollectConfig:
     counts = {k: getattr(args, k) for k in TRIAL0}
     seconds = {k: round(v * args.seconds_scale, 3) for k, v in d.seconds.items()}
     seconds.update({k: float(v) for k, v in json.loads(args.seconds_json).items()})
-    return CollectConfig(counts=counts, seconds=seconds, seed=args.seed)
+    return CollectConfig(counts=counts, seconds=seconds, seed=args.seed,
+                         blind_bundle=args.blind_bundle if counts["blind"] else "")
 
 
 def run(args: argparse.Namespace) -> int:
     summary = collect(args.out, config_from_args(args), workers=args.workers, progress=not args.no_progress,
-                      limit=args.limit)
+                      limit=args.limit, extend=args.extend)
     print(json.dumps(summary, indent=1))
     return 0
 

@@ -23,7 +23,9 @@ from aquawam_edge import layout as L
 from aquawam_edge.errors import AquawamError
 
 PLAY_KINDS = ("play_ou", "play_scenes", "play_deploy")
-KINDS = PLAY_KINDS + ("demo", "synthetic")
+#: The runtime's own flights with the DVL withheld from it (export.play.blind): labelled blind flights.
+BLIND_KIND = "blind"
+KINDS = PLAY_KINDS + ("demo", BLIND_KIND, "synthetic")
 
 
 class DatasetChangedError(AquawamError):
@@ -32,7 +34,9 @@ class DatasetChangedError(AquawamError):
 
 @dataclass(frozen=True)
 class Episode:
-    """One recording. states [T, S] SI, commands [T, 13] SI; closures index rows of ``states``."""
+    """One recording. states [T, S] SI, commands [T, 13] SI; closures index rows of ``states``;
+    withheld_from_step: in a blind flight, the first step the runtime flew without its DVL (-1: none;
+    the recorded states keep the DVL's readings throughout; not part of the digest)."""
 
     name: str
     states: np.ndarray
@@ -40,6 +44,7 @@ class Episode:
     kind: str = "synthetic"
     closure_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     closure_held: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    withheld_from_step: int = -1
 
     def __post_init__(self) -> None:
         s, a = self.states, self.commands
@@ -79,6 +84,8 @@ def _episode_files(folder: Path) -> list[Path]:
 def _read_episode(path: Path) -> Episode:
     with np.load(path, allow_pickle=False) as z:
         extra = {k: z[k] for k in ("closure_steps", "closure_held") if k in z}
+        if "withheld_from_step" in z:
+            extra["withheld_from_step"] = int(z["withheld_from_step"])
         kind = str(z["kind"]) if "kind" in z else "demo"
         return Episode(path.stem, z["states"].astype(np.float32), z["commands"].astype(np.float32), kind, **extra)
 
@@ -134,19 +141,33 @@ class EpisodeSet:
             return self
         if state_dim > self.state_dim:
             raise ValueError(f"cannot widen {self.state_dim}-dim episodes to {state_dim}")
-        eps = [Episode(e.name, e.states[:, :state_dim], e.commands, e.kind, e.closure_steps, e.closure_held)
-               for e in self.episodes]
+        eps = [Episode(e.name, e.states[:, :state_dim], e.commands, e.kind, e.closure_steps, e.closure_held,
+                       e.withheld_from_step) for e in self.episodes]
         return EpisodeSet(eps, {**self.settings, "state_dim": state_dim})
 
     def split(self, held_out_fraction: float, seed: int) -> tuple[EpisodeSet, EpisodeSet]:
-        """Train / held-out by whole episode (no window of a held-out episode is trained on)."""
+        """Train / held-out by whole episode (no window of a held-out episode is trained on).
+
+        Blind flights (BLIND_KIND) are split on their own (seed + 1), so adding them to a collection
+        leaves the split of every other episode as it was."""
         n = len(self.episodes)
         if n < 2 or not 0.0 < held_out_fraction < 1.0:
             raise ValueError(f"need ≥ 2 episodes and a fraction in (0, 1), got {n}, {held_out_fraction}")
-        order = np.random.default_rng(seed).permutation(n)
-        n_out = min(n - 1, max(1, round(n * held_out_fraction)))
-        pick = lambda idx: EpisodeSet([self.episodes[i] for i in sorted(idx)], self.settings)  # noqa: E731
-        return pick(order[n_out:]), pick(order[:n_out])
+        train, held = [], []
+        for k, group in enumerate(([e for e in self.episodes if e.kind != BLIND_KIND],
+                                   [e for e in self.episodes if e.kind == BLIND_KIND])):
+            if not group:
+                continue
+            m = len(group)
+            order = np.random.default_rng(seed + k).permutation(m)
+            n_out = min(m - 1, max(1, round(m * held_out_fraction))) if m > 1 else 0
+            train += [group[i] for i in sorted(order[n_out:])]
+            held += [group[i] for i in sorted(order[:n_out])]
+        if not held or not train:
+            raise ValueError(f"need ≥ 2 episodes other than blind flights to split, got {n}")
+        order = {e.name: i for i, e in enumerate(self.episodes)}  # the set's own order within each part
+        pick = lambda eps: EpisodeSet(sorted(eps, key=lambda e: order[e.name]), self.settings)  # noqa: E731
+        return pick(train), pick(held)
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,12 @@
 """Regenerate the shipped bundle from scratch: collect → train → export → check-bundle (issue 4, item 8).
 
     .venv/bin/python -m export.make_bundle [--out models/aquawam-v1] [--data data/aquawam-v1] [--workers 2]
+                                          [--blind N]
+
+With ``--blind N`` (default BLIND_FLIGHTS) the bundle so made (kept in WORK/bundle-stage1) then flies
+N blind flights (``aquawam collect --blind N --extend``: the runtime with its DVL withheld, recorded
+throughout), and the networks are trained again on the collection with them (§3.5: the estimator
+learns from the runtime's own blind flights) and exported as the bundle.
 
 Writes the bundle, ``models/training_report.json`` (the held-out report of ``aquawam train``) and
 ``models/make_bundle_timing.json`` (wall time of every stage and the machine). ``--ablations``
@@ -27,6 +33,8 @@ from aquawam_edge.cli import main as aquawam
 #: tenth and fit the hour too, but flew worse in the closed loop (models/README.md): not shipped.
 RECIPE = {"steps": 1500, "estimator_steps": 1500, "outcome_steps": 1500, "batch_size": 64, "width": 384,
           "token_dim": 96}
+#: Blind flights of the first bundle that the shipped one is trained on as well (``--blind``).
+BLIND_FLIGHTS = 0
 #: The ablations' reduced recipe (the reference is trained with it too, so only the flag differs).
 ABLATION_RECIPE = {"steps": 1200, "estimator_steps": 1, "outcome_steps": 1, "batch_size": 64, "width": 192,
                    "token_dim": 48}
@@ -51,19 +59,36 @@ def _stage(timings: dict, name: str, argv: list[str]) -> None:
         raise SystemExit(f"make_bundle: stage {name} failed (exit {rc})")
 
 
-def make_bundle(out: Path, data: Path, work: Path, workers: int, threads: int, fresh: bool) -> dict:
+def _has_blind_flights(data: Path) -> bool:
+    gen = data / "generator.json"
+    return gen.exists() and bool(json.loads(gen.read_text())["counts"].get("blind"))
+
+
+def make_bundle(out: Path, data: Path, work: Path, workers: int, threads: int, fresh: bool,
+                blind: int = 0) -> dict:
     if fresh and data.exists():
         shutil.rmtree(data)
     timings: dict = {}
     t_all = time.perf_counter()
-    _stage(timings, "collect", ["collect", str(data), "--workers", str(workers), "--no-progress"])
     report = out.parent / "training_report.json"
+    stage1 = work / "bundle-stage1"
+    if not _has_blind_flights(data):  # a resumed run whose flights have begun skips to them
+        _stage(timings, "collect", ["collect", str(data), "--workers", str(workers), "--no-progress"])
+    if blind:
+        if not (stage1 / "manifest.json").exists() or not _has_blind_flights(data):
+            _stage(timings, "train_stage1", _train_argv(data, work / "stage1", work / "stage1_report.json", RECIPE,
+                                                        threads, workers=workers))
+            _stage(timings, "export_stage1", ["export", str(work / "stage1" / "checkpoint.pt"), "--out", str(stage1),
+                                              "--data", str(data)])
+        _stage(timings, "collect_blind", ["collect", str(data), "--blind", str(blind), "--blind-bundle", str(stage1),
+                                          "--extend", "--workers", str(workers), "--no-progress"])
     _stage(timings, "train", _train_argv(data, work, report, RECIPE, threads, workers=workers))
     _stage(timings, "export", ["export", str(work / "checkpoint.pt"), "--out", str(out), "--data", str(data)])
     _stage(timings, "check_bundle", ["check-bundle", str(out)])
     timings["total"] = round(time.perf_counter() - t_all, 1)
     size = sum(p.stat().st_size for p in out.iterdir())
-    info = {"timings_s": timings, "bundle_bytes": size, "recipe": RECIPE, "workers": workers, "torch_threads": threads,
+    info = {"timings_s": timings, "bundle_bytes": size, "recipe": RECIPE, "blind_flights": blind,
+            "workers": workers, "torch_threads": threads,
             "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
                         "load_average_at_end": os.getloadavg()}}
     (out.parent / "make_bundle_timing.json").write_text(json.dumps(info, indent=1))
@@ -93,13 +118,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2, help="collection processes, and training lanes side by side")
     p.add_argument("--threads", type=int, default=1, help="torch threads for training")
     p.add_argument("--fresh", action="store_true", help="delete the dataset first (default: resume it)")
+    p.add_argument("--blind", type=int, default=BLIND_FLIGHTS,
+                   help=f"blind flights of a first bundle to train on as well (default {BLIND_FLIGHTS}; 0: none)")
     p.add_argument("--ablations", action="store_true", help="train the ablation variants on --data instead")
     a = p.parse_args(argv)
     if a.ablations:
         s = ablations(a.data, a.work / "ablations", a.out.parent / "ablation_report.json", a.threads)
         print(json.dumps(s["timings_s"], indent=1))
         return 0
-    info = make_bundle(a.out, a.data, a.work, a.workers, a.threads, a.fresh)
+    info = make_bundle(a.out, a.data, a.work, a.workers, a.threads, a.fresh, a.blind)
     print(json.dumps(info, indent=1))
     return 0
 

@@ -1,5 +1,6 @@
 """The recordings of Appendix D as episode generators: OU play, scene passes, deployment logs,
-scripted grasps at random offsets, and expert demonstrations (issue 4, item 1).
+scripted grasps at random offsets, and expert demonstrations (issue 4, item 1); and the runtime's
+own blind flights, on which the velocity estimator is trained as well (§3.5, issue 4 item 3).
 
 Every generator is a pure function of (settings, kind, index): it draws its own world, current
 and thruster efficiencies from ``np.random.default_rng(seed)`` and returns a dict of arrays in the
@@ -15,6 +16,7 @@ import numpy as np
 
 from aquawam_edge import layout as L
 from aquawam_edge.mixer import mix
+from export.dataset import BLIND_KIND
 from sim.env import AquaEnv
 from sim.policies import ExpertPolicy, LawPolicy
 from sim.rollout import run_trial
@@ -333,5 +335,44 @@ def demo(rng: np.random.Generator, dist: Disturbance, trial: int, seconds: float
     return _from_rollout(run_trial(ExpertPolicy(), spec), "demo")
 
 
+# --- the runtime's own blind flights -------------------------------------------------------------
+
+class WithheldDvl:
+    """``base`` flying blind from ``t_loss_s`` on: from then its observations carry what the sensors
+    report without bottom lock (velocity and altitude NaN, ``dvl_valid`` 0), while the DVL goes on
+    measuring and the recording keeps its readings. So the runtime's blind flights come labelled,
+    as on a vehicle whose DVL works but is withheld from the companion computer."""
+
+    def __init__(self, base, t_loss_s: float) -> None:
+        self.base, self.t_loss_s = base, float(t_loss_s)
+
+    def reset(self, spec, env) -> None:
+        self.base.reset(spec, env)
+
+    def act(self, obs, info, step) -> np.ndarray:
+        if info["truth"].time_s >= self.t_loss_s:
+            s = np.array(obs["state"], copy=True)
+            s[L.StateLayout.velocity] = np.nan
+            s[L.StateLayout.altitude] = np.nan
+            obs = {**obs, "state": s, "dvl_valid": np.zeros(1, np.int8)}
+        return self.base.act(obs, info, step)
+
+
+#: When the DVL is withheld in a blind flight (s after the start), drawn uniformly.
+BLIND_LOSS_S = (5.0, 30.0)
+
+
+def blind(rng: np.random.Generator, dist: Disturbance, trial: int, seconds: float, bundle: str) -> dict:
+    """The runtime (``bundle``, benchmarks.runtime_policy) on ``ALL_TASKS[trial % 20]`` in play's
+    world, its DVL withheld from a time drawn from BLIND_LOSS_S; ``withheld_from_step`` records when."""
+    from benchmarks.runtime_policy import RuntimePolicy  # noqa: PLC0415 - the runtime only for this kind
+
+    spec = _world(ALL_TASKS[trial % len(ALL_TASKS)], trial, rng, dist, seconds)
+    t_loss = float(rng.uniform(*BLIND_LOSS_S))
+    out = _from_rollout(run_trial(WithheldDvl(RuntimePolicy(bundle), t_loss), spec), BLIND_KIND)
+    out["withheld_from_step"] = np.int64(round(t_loss / L.DT_S))
+    return out
+
+
 GENERATORS = {"play_ou": play_ou, "play_scenes": play_scenes, "play_deploy": play_deploy,
-              "play_grasp": play_grasp, "demo": demo}
+              "play_grasp": play_grasp, "demo": demo, "blind": blind}

@@ -17,7 +17,7 @@ from torch import nn
 from tqdm import tqdm
 
 from aquawam_edge import layout as L
-from export.dataset import PLAY_KINDS, EpisodeSet, NormStats, Windows, make_windows
+from export.dataset import BLIND_KIND, PLAY_KINDS, EpisodeSet, NormStats, Windows, make_windows
 from export.models import (AmortizedConfig, AmortizedPolicy, EstimatorConfig, OutcomeConfig, OutcomeHead,
                            Predictor, PredictorConfig, VelocityEstimator)
 
@@ -360,16 +360,21 @@ def imu_integration(states: np.ndarray, t0: int, n: int, history: int = L.HISTOR
     return np.asarray(out, np.float32)
 
 
-def estimator_report(model: VelocityEstimator, held: EpisodeSet, seconds=(10, 30, 60)) -> dict:
-    """Velocity RMSE over blind windows of 10, 30 and 60 s, estimator against IMU integration."""
+def estimator_report(model: VelocityEstimator, held: EpisodeSet, seconds=(10, 30, 60),
+                     withheld_only: bool = False) -> dict:
+    """Velocity RMSE over blind windows of 10, 30 and 60 s, estimator against IMU integration.
+    withheld_only: windows only where a blind flight's runtime flew without its DVL."""
     es, out = held.at_scale(L.VEHICLE.dim), {}
     for sec in seconds:
         n = int(round(sec / L.DT_S))
         est, imu, true = [], [], []
         for e in es.episodes:
+            if withheld_only and e.withheld_from_step < 0:
+                continue
             sa = np.concatenate([e.states, e.commands], axis=1)
             imu_ok = np.isfinite(e.states[:, : L.StateLayout.accel.stop]).all(axis=1)
-            for t0 in range(L.HISTORY, len(e.states) - n - 1, n):
+            first = max(L.HISTORY, e.withheld_from_step) if withheld_only else L.HISTORY
+            for t0 in range(first, len(e.states) - n - 1, n):
                 steps = np.arange(t0 + 1, t0 + n + 1)
                 if not imu_ok[t0 - L.HISTORY : t0 + n + 2].all():
                     continue  # the truth (or the IMU) is missing somewhere in this window
@@ -408,6 +413,11 @@ def _lane(train: EpisodeSet, held: EpisodeSet, S: int, cfg: TrainConfig, check: 
     if threads is not None:  # a worker process: one lane per core
         torch.set_num_threads(threads)
     models, report = {}, {}
+    # Held-out blind flights get their own estimator figures; every other figure stays on the
+    # collection's other episodes, so it means what it meant before blind flights were added.
+    flights = [e for e in held.episodes if e.kind == BLIND_KIND]
+    if flights:
+        held = held.select(lambda e: e.kind != BLIND_KIND)
     model, losses = train_predictor(train, S, cfg, check)
     models[f"predictor_{S}"] = model
     tr_w, held_w = make_windows(train.at_scale(S)), make_windows(held.at_scale(S))
@@ -422,6 +432,9 @@ def _lane(train: EpisodeSet, held: EpisodeSet, S: int, cfg: TrainConfig, check: 
         models["estimator"] = est
         report["estimator"] = {"parameters": count(est), "loss_first": e_losses[0], "loss_last": e_losses[-1],
                                "blind": estimator_report(est, held)}
+        if flights:  # the runtime's own flights (export.play.blind), held out, from when the DVL was withheld
+            report["estimator"]["blind_flights"] = {"n_episodes": len(flights),
+                                                    **estimator_report(est, EpisodeSet(flights), withheld_only=True)}
     if "outcome" in then:
         out, o_losses = train_outcome(train, cfg, check)
         models["outcome"] = out

@@ -155,3 +155,63 @@ def test_shipped_bundle_passes_check_bundle():
     if report.exists():
         manifest = json.loads((BUNDLE / "manifest.json").read_text())
         assert json.loads(report.read_text())["dataset_fingerprint"] == manifest["dataset_fingerprint"]
+
+
+def test_a_collection_from_before_blind_flights_keeps_its_settings():
+    s = CollectConfig().settings()
+    assert "blind" not in s["counts"] and "blind" not in s["seconds"] and "blind_bundle" not in s
+    with pytest.raises(ValueError, match="blind_bundle"):
+        CollectConfig(counts={"blind": 1})
+
+
+def test_extend_adds_episodes_and_keeps_the_old_ones(tmp_path, reference):
+    for p in list(reference.glob("*.npz")) + [reference / "generator.json"]:
+        (tmp_path / p.name).write_bytes(p.read_bytes())
+    more = _make(counts={"play_ou": 3, "play_grasp": 1, "demo": 1, "blind": 1},
+                 seconds={"play_ou": 6.0, "play_grasp": 30.0, "demo": 6.0, "blind": 8.0}, blind_bundle=str(BUNDLE))
+    with pytest.raises(SettingsMismatchError, match="--extend"):
+        collect(tmp_path, more, progress=False)
+    with pytest.raises(SettingsMismatchError, match="seed"):  # not an extension: another seed
+        collect(tmp_path, _make(seed=4, counts=more.counts, seconds=more.seconds, blind_bundle=str(BUNDLE)),
+                progress=False, extend=True)
+    summary = collect(tmp_path, more, progress=False, extend=True)
+    assert summary["written"] == 2 and summary["already_there"] == 4
+    got = _digests(tmp_path)
+    assert {k: got[k] for k in _digests(reference)} == _digests(reference)
+    es = EpisodeSet.load(tmp_path)
+    assert summary["dataset_fingerprint"] == es.fingerprint != EpisodeSet.load(reference).fingerprint
+    flight = next(e for e in es.episodes if e.name == "blind_00000")
+    assert flight.kind == "blind" and np.isfinite(flight.states[:, L.StateLayout.velocity]).all()
+    settings = json.loads((tmp_path / "generator.json").read_text())
+    assert settings == more.settings() and len(settings["blind_bundle_files_sha256"]) == 64
+    with pytest.raises(SettingsMismatchError):  # fewer episodes than the folder holds is no extension
+        collect(tmp_path, _make(), progress=False, extend=True)
+
+
+def test_adding_blind_flights_leaves_the_split_of_the_other_episodes(reference):
+    es = EpisodeSet.load(reference)
+    eps = list(es.episodes)
+    flights = [type(e)(f"blind_{i:05d}", e.states, e.commands, "blind") for i, e in enumerate(eps * 3)]
+    before = [tuple(e.name for e in part.episodes) for part in es.split(0.25, 0)]
+    after = EpisodeSet(eps + flights).split(0.25, 0)
+    names = [tuple(e.name for e in part.episodes if e.kind != "blind") for part in after]
+    assert names == before
+    assert all(any(e.kind == "blind" for e in part.episodes) for part in after)  # flights on both sides
+
+
+def test_a_blind_flight_flies_blind_on_the_runtime_and_records_what_the_dvl_measured():
+    from dataclasses import replace
+
+    from benchmarks.runtime_policy import RuntimePolicy
+    from export.play import WithheldDvl
+    from sim.rollout import run_trial
+    from sim.tasks.worlds import trial_spec
+
+    spec = replace(trial_spec("goto charge station", 50000), episode_s=8.0)
+    runtime = RuntimePolicy(BUNDLE)
+    ep = run_trial(WithheldDvl(runtime, 3.0), spec)
+    ev = runtime.planner.events
+    # a decision every 0.5 s: those at 0 … 2.5 s with the DVL, every later one blind
+    assert ev["decisions"] - ev["blind_decisions"] == 6 and ev["blind_decisions"] >= 9, ev
+    assert ep.dvl_valid.all() and np.isfinite(ep.states[:, L.StateLayout.velocity]).all()
+    assert np.isfinite(ep.states[:, L.StateLayout.altitude]).all()
