@@ -33,8 +33,9 @@ from aquawam_edge.cli import main as aquawam
 #: tenth and fit the hour too, but flew worse in the closed loop (models/README.md): not shipped.
 RECIPE = {"steps": 1500, "estimator_steps": 1500, "outcome_steps": 1500, "batch_size": 64, "width": 384,
           "token_dim": 96}
-#: Blind flights of the first bundle that the shipped one is trained on as well (``--blind``).
-BLIND_FLIGHTS = 0
+#: Blind flights of the first bundle that the shipped one is trained on as well (``--blind``;
+#: models/README.md "Blind flights").
+BLIND_FLIGHTS = 120
 #: The ablations' reduced recipe (the reference is trained with it too, so only the flag differs).
 ABLATION_RECIPE = {"steps": 1200, "estimator_steps": 1, "outcome_steps": 1, "batch_size": 64, "width": 192,
                    "token_dim": 48}

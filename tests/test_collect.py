@@ -174,7 +174,14 @@ def test_extend_adds_episodes_and_keeps_the_old_ones(tmp_path, reference):
     with pytest.raises(SettingsMismatchError, match="seed"):  # not an extension: another seed
         collect(tmp_path, _make(seed=4, counts=more.counts, seconds=more.seconds, blind_bundle=str(BUNDLE)),
                 progress=False, extend=True)
-    summary = collect(tmp_path, more, progress=False, extend=True)
+    # in a fresh interpreter: the blind flight's runtime makes onnxruntime's global thread pool, which
+    # would refuse the private-pool sessions of other test files in this process
+    argv = [sys.executable, "-m", "export.collect", str(tmp_path), "--play-ou", "3", "--play-scenes", "0",
+            "--play-deploy", "0", "--play-grasp", "1", "--demo", "1", "--blind", "1", "--seed", "3",
+            "--seconds-json", json.dumps(more.seconds), "--blind-bundle", str(BUNDLE), "--extend", "--no-progress"]
+    res = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    summary = json.loads(res.stdout)
     assert summary["written"] == 2 and summary["already_there"] == 4
     got = _digests(tmp_path)
     assert {k: got[k] for k in _digests(reference)} == _digests(reference)
@@ -199,19 +206,31 @@ def test_adding_blind_flights_leaves_the_split_of_the_other_episodes(reference):
     assert all(any(e.kind == "blind" for e in part.episodes) for part in after)  # flights on both sides
 
 
+BLIND_FLIGHT = """
+import json, sys
+from dataclasses import replace
+import numpy as np
+from aquawam_edge import layout as L
+from benchmarks.runtime_policy import RuntimePolicy
+from export.play import WithheldDvl
+from sim.rollout import run_trial
+from sim.tasks.worlds import trial_spec
+
+spec = replace(trial_spec("goto charge station", 50000), episode_s=8.0)
+runtime = RuntimePolicy(sys.argv[1])
+ep = run_trial(WithheldDvl(runtime, 3.0), spec)
+print(json.dumps({"events": runtime.planner.events, "dvl_valid": bool(ep.dvl_valid.all()),
+                  "finite": bool(np.isfinite(ep.states[:, : L.StateLayout.altitude + 1]).all())}))
+"""
+
+
 def test_a_blind_flight_flies_blind_on_the_runtime_and_records_what_the_dvl_measured():
-    from dataclasses import replace
-
-    from benchmarks.runtime_policy import RuntimePolicy
-    from export.play import WithheldDvl
-    from sim.rollout import run_trial
-    from sim.tasks.worlds import trial_spec
-
-    spec = replace(trial_spec("goto charge station", 50000), episode_s=8.0)
-    runtime = RuntimePolicy(BUNDLE)
-    ep = run_trial(WithheldDvl(runtime, 3.0), spec)
-    ev = runtime.planner.events
+    res = subprocess.run([sys.executable, "-c", BLIND_FLIGHT, str(BUNDLE)], cwd=ROOT, capture_output=True,
+                         text=True, timeout=300)  # a fresh interpreter: the runtime's global thread pool
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    ev = out["events"]
     # a decision every 0.5 s: those at 0 … 2.5 s with the DVL, every later one blind
     assert ev["decisions"] - ev["blind_decisions"] == 6 and ev["blind_decisions"] >= 9, ev
-    assert ep.dvl_valid.all() and np.isfinite(ep.states[:, L.StateLayout.velocity]).all()
-    assert np.isfinite(ep.states[:, L.StateLayout.altitude]).all()
+    # the recording keeps the DVL's velocity and altitude (and every IMU channel) throughout
+    assert out["dvl_valid"] and out["finite"]

@@ -16,6 +16,7 @@ import onnxruntime as ort  # noqa: E402
 from aquawam_edge import bundle as B  # noqa: E402
 from aquawam_edge import cli  # noqa: E402
 from aquawam_edge import layout as L  # noqa: E402
+from aquawam_edge.sessions import CHECK_CONFIG, create_session, following_process  # noqa: E402
 from export import onnx_export as X  # noqa: E402
 from export.dataset import NormStats, make_windows, synthetic_episodes  # noqa: E402
 from export.models import (EstimatorConfig, OutcomeConfig, OutcomeHead, Predictor, PredictorConfig,  # noqa: E402
@@ -23,6 +24,12 @@ from export.models import (EstimatorConfig, OutcomeConfig, OutcomeHead, Predicto
 from export.random_bundle import random_bundle  # noqa: E402
 
 TINY = dict(width=16, token_dim=4)
+
+
+def _check_session(path) -> ort.InferenceSession:
+    """A session that joins the runtime's global thread pool if an earlier test in this process made
+    one (onnxruntime then refuses private pools), as the export's own parity check does."""
+    return create_session(path, following_process(CHECK_CONFIG), name=str(path)).session
 
 
 def _predictor(S: int) -> Predictor:
@@ -38,7 +45,7 @@ def test_predictor_parity_on_random_and_recorded_inputs(S, tmp_path):
     recorded = make_windows(synthetic_episodes(2, 80, S, seed=1), stride=7)
     err = X.export_predictor(m, path, recorded=recorded)
     assert err <= X.PARITY_TOL
-    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    sess = _check_session(str(path))
     assert [(i.name, i.shape) for i in sess.get_inputs()] == [
         ("state", [1, S]), ("history", [1, L.HISTORY, S + 13]), ("actions", ["B", L.H, 13])]
     assert [(o.name, o.shape) for o in sess.get_outputs()] == [("states", ["B", L.H, S])]
@@ -58,7 +65,7 @@ def test_gelu_stays_one_op_at_opset_20(tmp_path):
 
 def test_metadata_props_carry_the_contract(tmp_path):
     X.export_predictor(_predictor(35), tmp_path / "p.onnx")
-    meta = ort.InferenceSession(str(tmp_path / "p.onnx"), providers=["CPUExecutionProvider"]).get_modelmeta()
+    meta = _check_session(str(tmp_path / "p.onnx")).get_modelmeta()
     props = meta.custom_metadata_map
     assert props == B.contract_metadata("predictor", 35, "float32")
     assert json.loads(props["state_names"]) == list(L.FULL.names) and props["K"] == "5" and props["H"] == "20"
@@ -68,7 +75,7 @@ def test_fp16_variant_keeps_float32_io_and_is_close(tmp_path):
     m = _predictor(19)
     err = X.export_predictor(m, tmp_path / "h.onnx", fp16=True)
     assert err <= X.FP16_TOL
-    sess = ort.InferenceSession(str(tmp_path / "h.onnx"), providers=["CPUExecutionProvider"])
+    sess = _check_session(str(tmp_path / "h.onnx"))
     assert {i.type for i in sess.get_inputs()} == {"tensor(float)"}
     assert sess.get_modelmeta().custom_metadata_map["dtype"] == "float16"
     inits = {t.data_type for t in onnx.load(str(tmp_path / "h.onnx")).graph.initializer}
@@ -86,7 +93,7 @@ def test_estimator_graph_handles_nan_velocity(tmp_path):
     est = VelocityEstimator(EstimatorConfig(head_width=8, **TINY))
     est.set_normalization(NormStats.from_episodes(synthetic_episodes(2, 60, 19)))
     assert X.export_estimator(est.eval(), tmp_path / "e.onnx") <= X.PARITY_TOL
-    sess = ort.InferenceSession(str(tmp_path / "e.onnx"), providers=["CPUExecutionProvider"])
+    sess = _check_session(str(tmp_path / "e.onnx"))
     h = np.random.default_rng(0).normal(size=(1, L.HISTORY, 32)).astype(np.float32)
     h[..., :3] = np.nan
     h[..., L.StateLayout.altitude] = np.nan  # bottom lock lost: the DVL gives neither
@@ -102,7 +109,7 @@ def test_outcome_graph(tmp_path):
     torch.manual_seed(0)
     head = OutcomeHead(OutcomeConfig(width=8)).eval()
     assert X.export_outcome(head, tmp_path / "o.onnx") <= X.PARITY_TOL
-    sess = ort.InferenceSession(str(tmp_path / "o.onnx"), providers=["CPUExecutionProvider"])
+    sess = _check_session(str(tmp_path / "o.onnx"))
     p = sess.run(["p_hold"], {"state": np.zeros((6, 35), np.float32)})[0]
     assert p.shape == (6,) and ((p >= 0) & (p <= 1)).all()
 
@@ -159,11 +166,11 @@ def test_ablation_graphs_keep_the_contract(tmp_path):
     torch.manual_seed(0)
     no_token = Predictor(PredictorConfig(state_dim=19, use_token=False, **TINY)).eval()
     assert X.export_predictor(no_token, tmp_path / "nt.onnx") <= X.PARITY_TOL
-    sess = ort.InferenceSession(str(tmp_path / "nt.onnx"), providers=["CPUExecutionProvider"])
+    sess = _check_session(str(tmp_path / "nt.onnx"))
     assert [i.name for i in sess.get_inputs()] == ["state", "history", "actions"]  # history kept, unused
     amo = AmortizedPolicy(AmortizedConfig(**TINY)).eval()
     assert X.export_amortized(amo, tmp_path / "a.onnx") <= X.PARITY_TOL
-    sess = ort.InferenceSession(str(tmp_path / "a.onnx"), providers=["CPUExecutionProvider"])
+    sess = _check_session(str(tmp_path / "a.onnx"))
     assert [o.shape for o in sess.get_outputs()] == [[1, L.K, 13]]
 
 

@@ -83,9 +83,9 @@ def test_exported_graph_is_the_inference_form_and_splits_at_the_residual_bias(S,
     cut = split_at_history(path.read_bytes())
     assert cut is not None and len(cut.frontier) == 1
     # The per-decision part ends in f_res's first-layer bias [1, W]: the token never reaches a candidate row.
-    import onnxruntime as ort
+    from aquawam_edge.sessions import CHECK_CONFIG, create_session, following_process
 
-    token = ort.InferenceSession(cut.token_model, providers=["CPUExecutionProvider"])
+    token = create_session(cut.token_model, following_process(CHECK_CONFIG), name="token").session
     _, history, _ = _inputs(m, S, 1)
     (bias,) = token.run(list(cut.frontier), {"history": history.numpy()})
     assert bias.shape == (1, W)
