@@ -1,6 +1,6 @@
 """The planner fed from a task program, one 10 Hz control step at a time: one place for every loop.
 
-Both the in-process benchmark policy (`benchmarks/runtime_policy.py`) and the companion flying
+Both the in-process policy (`export/runtime_policy.py`: evaluation, blind flights) and the companion flying
 over MAVLink (`aquawam_edge.run_cli.ProgramSource`) keep the planner's inputs here: the full
 state s_t, the history rows (s_{t-1}, a_{t-1}) (the command that was applied after s_{t-1}), the
 program step's goal velocity and heading error, a new plan at once when the program's goal

@@ -1,81 +1,15 @@
-"""The on-vehicle runtime as a benchmark policy: `aquawam eval --policy aquawam`.
-
-Closed loop in one process: the SITL's sensor state and the shared task program's step go into
-:class:`aquawam_edge.planner.Planner` through :class:`aquawam_edge.feed.ProgramFeed` (the feeding
-the MAVLink companion shares); a decision every K = 5 steps (0.5 s) or at once on a new goal, its
-commands executed at 10 Hz. The object pose channel comes from the simulator's truth (the
-perception heads do not exist yet), as far as the wrist camera would see it. Ablations with their own bundles register as
-``aquawam-<variant>`` when the bundle folder ``models/aquawam-v1-<variant>`` exists.
+"""The on-vehicle runtime as a benchmark policy: `aquawam eval --policy aquawam`
+(:class:`export.runtime_policy.RuntimePolicy`, the planner in the loop in one process). Ablations
+with their own bundles register as ``aquawam-<variant>`` when the bundle folder
+``models/aquawam-v1-<variant>`` exists.
 """
 
 from __future__ import annotations
 
-import os
-from dataclasses import replace
-from functools import lru_cache
-from pathlib import Path
-
-import numpy as np
-
-from aquawam_edge import layout
-from aquawam_edge.bundle import load_bundle
-from aquawam_edge.feed import ProgramFeed
-from aquawam_edge.imagination import networks_from_bundle
-from aquawam_edge.planner import Planner, PlannerConfig
-from aquawam_edge.run_cli import pad_to_full
+from export.runtime_policy import DEFAULT_BUNDLE, ROOT, RuntimePolicy, _networks  # noqa: F401
 from sim.policies import register
-from sim.tasks.geometry import rpy_from_quat
-from sim.tasks.program import ProgramStep
-from sim.tasks.worlds import TrialSpec
 
-ROOT = Path(__file__).resolve().parents[1]
-#: The bundle the `aquawam` policy flies; AQUAWAM_BUNDLE overrides it.
-DEFAULT_BUNDLE = ROOT / "models" / "aquawam-v1"
 ABLATIONS = ("noplay", "notoken", "amortized")
-
-
-@lru_cache(maxsize=4)
-def _networks(path: str):
-    """Sessions are built once per process and bundle (warm-up included). One shard: the evaluation
-    runs in simulated time, usually one process per core (``--workers``), and sharding changes no
-    number (imagination.OnnxPredictor), only which core computes it."""
-    return networks_from_bundle(load_bundle(path), shards=1)
-
-
-class RuntimePolicy:
-    """The planner in the loop; one instance per trial (it keeps the history and the plan)."""
-
-    name = "aquawam"
-
-    def __init__(self, bundle: str | os.PathLike | None = None, config: PlannerConfig | None = None) -> None:
-        self.bundle = str(bundle or os.environ.get("AQUAWAM_BUNDLE", DEFAULT_BUNDLE))
-        self.base_config = config or PlannerConfig()
-
-    def reset(self, spec: TrialSpec, env) -> None:
-        nets = _networks(self.bundle)
-        first = spec.subgoals[0]
-        cfg = replace(self.base_config, score=replace(self.base_config.score, v_max_m_s=first.rule.v_max_m_s))
-        self.planner = Planner(nets.vehicle, nets.full, nets.library, nets.estimator, nets.outcome, cfg)
-        self.feed = ProgramFeed(self.planner, has_object=env.layout.has_arm)
-
-    @property
-    def decisions(self) -> list:
-        return self.feed.decisions
-
-    def _full_state(self, obs: dict) -> np.ndarray:
-        s = obs["state"]
-        if s.shape[0] == layout.FULL.dim:
-            out = s.astype(np.float32)
-            # the truth-fed object pose only as far as a wrist camera would see the object
-            if not np.linalg.norm(out[layout.FULL.object_pos]) <= layout.OBJECT_VISIBLE_M:
-                out[layout.FULL.object_pos.start: layout.FULL.object_rot.stop] = np.nan
-            return out
-        return pad_to_full(s[None])[0]
-
-    def act(self, obs: dict, info: dict, step: ProgramStep) -> np.ndarray:
-        return self.feed.act(self._full_state(obs), step, rpy_from_quat(info["sensors"].imu.attitude_wxyz),
-                             bool(obs["dvl_valid"][0]))
-
 
 register("aquawam", RuntimePolicy)
 for _variant in ABLATIONS:

@@ -363,9 +363,9 @@ BLIND_LOSS_S = (5.0, 30.0)
 
 
 def blind(rng: np.random.Generator, dist: Disturbance, trial: int, seconds: float, bundle: str) -> dict:
-    """The runtime (``bundle``, benchmarks.runtime_policy) on ``ALL_TASKS[trial % 20]`` in play's
+    """The runtime (``bundle``, export.runtime_policy) on ``ALL_TASKS[trial % 20]`` in play's
     world, its DVL withheld from a time drawn from BLIND_LOSS_S; ``withheld_from_step`` records when."""
-    from benchmarks.runtime_policy import RuntimePolicy  # noqa: PLC0415 - the runtime only for this kind
+    from export.runtime_policy import RuntimePolicy  # noqa: PLC0415 - the runtime only for this kind
 
     spec = _world(ALL_TASKS[trial % len(ALL_TASKS)], trial, rng, dist, seconds)
     t_loss = float(rng.uniform(*BLIND_LOSS_S))

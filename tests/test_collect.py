@@ -211,7 +211,7 @@ import json, sys
 from dataclasses import replace
 import numpy as np
 from aquawam_edge import layout as L
-from benchmarks.runtime_policy import RuntimePolicy
+from export.runtime_policy import RuntimePolicy
 from export.play import WithheldDvl
 from sim.rollout import run_trial
 from sim.tasks.worlds import trial_spec
