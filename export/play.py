@@ -370,7 +370,7 @@ def blind(rng: np.random.Generator, dist: Disturbance, trial: int, seconds: floa
     spec = _world(ALL_TASKS[trial % len(ALL_TASKS)], trial, rng, dist, seconds)
     t_loss = float(rng.uniform(*BLIND_LOSS_S))
     out = _from_rollout(run_trial(WithheldDvl(RuntimePolicy(bundle), t_loss), spec), BLIND_KIND)
-    out["withheld_from_step"] = np.int64(round(t_loss / L.DT_S))
+    out["withheld_from_step"] = np.int64(np.ceil(t_loss / L.DT_S - 1e-9))  # the first step with time ≥ t_loss
     return out
 
 

@@ -122,8 +122,8 @@ def train_predictor(train: EpisodeSet, state_dim: int, cfg: TrainConfig,
     """f_nom, f_res and E_φ trained jointly with the multi-step loss (after the nominal warm-up)."""
     torch.manual_seed(cfg.seed)
     es = train.at_scale(state_dim)
-    if cfg.no_play:
-        es = es.select(lambda e: e.kind not in PLAY_KINDS)
+    if cfg.no_play:  # the demonstrations alone: neither play nor the runtime's own (blind) flights
+        es = es.select(lambda e: e.kind not in PLAY_KINDS + (BLIND_KIND,))
     w = make_windows(es)
     model = Predictor(PredictorConfig(state_dim=state_dim, width=cfg.width, token_dim=cfg.token_dim,
                                       use_token=cfg.use_token))
