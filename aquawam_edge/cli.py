@@ -20,7 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str | None]] = {
     "train": ("export.cli_train", "train the predictor, estimator and outcome head", "train"),
     "export": ("export.cli_export", "export trained networks to a verified ONNX bundle", "train"),
     "bench": ("benchmarks.latency", "latency of a decision and of imagine(), onnxruntime against torch eager", None),
-    "collect": ("export.collect", "record play and expert demonstrations as a resumable dataset", "sim"),
+    "collect": ("export.collect", "record play, expert demonstrations and blind flights as a resumable dataset", "sim"),
     "sitl": ("sim.sitl", "the simulated vehicle behind ArduSub MAVLink, an A50 DVL and cameras", "sim"),
 }
 

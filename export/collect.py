@@ -5,6 +5,9 @@ and resume: episodes already on disk are skipped, the rest are written atomicall
 temporary, then ``os.replace``), and the worker count changes nothing but the speed (DESIGN.md §11.10).
 Trials: demonstrations use trials ``DEMO_TRIAL0 + i`` of the benchmark protocol itself (the
 evaluation draws trials 0–39), play uses its own trial ranges with play's currents and efficiencies.
+Blind flights (``--blind N --blind-bundle B``) are the runtime of bundle B flying with its DVL
+withheld (export.play.blind); ``--extend`` adds them, or more of any kind, to a collection whose
+other settings are the same.
 """
 
 from __future__ import annotations
