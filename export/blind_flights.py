@@ -22,11 +22,11 @@ from export.dataset import BLIND_KIND, EpisodeSet
 from export.train import TrainConfig, estimator_report, load_checkpoint
 
 
-def held_out_flights(data: Path, cfg: TrainConfig = TrainConfig(progress=False)) -> EpisodeSet:
-    _, held = EpisodeSet.load(data).split(cfg.held_out_fraction, cfg.seed)
+def held_out_flights(es: EpisodeSet, cfg: TrainConfig = TrainConfig(progress=False)) -> EpisodeSet:
+    _, held = es.split(cfg.held_out_fraction, cfg.seed)
     flights = [e for e in held.episodes if e.kind == BLIND_KIND]
     if not flights:
-        raise SystemExit(f"{data}: no held-out blind flights (collect some with --blind N --extend)")
+        raise SystemExit(f"{es.source}: no held-out blind flights (collect some with --blind N --extend)")
     return EpisodeSet(flights)
 
 
@@ -36,8 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", type=Path, default=Path("data/aquawam-v1d"))
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
-    flights = held_out_flights(a.data)
-    out = {"data": str(a.data), "dataset_fingerprint": EpisodeSet.load(a.data).fingerprint,
+    es = EpisodeSet.load(a.data)
+    flights = held_out_flights(es)
+    out = {"data": str(a.data), "dataset_fingerprint": es.fingerprint,
            "n_flights": len(flights.episodes), "checkpoints": {}}
     print(f"{len(flights.episodes)} held-out blind flights of {a.data}, from where the DVL was withheld")
     print(f"{'checkpoint':40s} {'window':>6s} {'windows':>7s} {'estimator cm/s':>14s} {'IMU cm/s':>9s} {'ratio':>7s}")

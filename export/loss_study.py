@@ -170,8 +170,7 @@ def same_rows(w: Windows, history: int) -> Windows:
 
 def _reference_report(path: Path, held_w: Windows, tr_w: Windows) -> dict:
     """An E0-recipe predictor saved at ``path``, on the rows of held_w with its own 16-step history."""
-    cfg = TrainConfig(progress=False)
-    ref = Predictor(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=0.1))
+    ref = _build("E0")
     ref.load_state_dict(torch.load(path))
     r = predictor_report(ref.eval(), same_rows(held_w, L.HISTORY), tr_w)
     return {"path": str(path), "rmse_predictor": r["all"]["predictor"]["velocity_rmse_2s_m_s"],
@@ -212,12 +211,17 @@ def cmd_train(name: str, steps: int, reference: Path | None = None) -> None:
     print(json.dumps({k: v for k, v in _finite(res).items() if k != "report"}, indent=1))
 
 
-def _load(name: str) -> Predictor:
+def _build(name: str) -> Predictor:
+    """The variant's network, untrained, as train_variant builds it (the shipped widths)."""
     _, _, dr = VARIANTS[name]
     cfg = TrainConfig(progress=False)
     cls = CurrentKinematics if name in KINEMATIC_CURRENT else Predictor
-    model = cls(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dr,
-                                encoder_dropout=ENC_DROPOUT.get(name, 0.1)))
+    return cls(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dr,
+                               encoder_dropout=ENC_DROPOUT.get(name, 0.1)))
+
+
+def _load(name: str) -> Predictor:
+    model = _build(name)
     model.load_state_dict(torch.load(OUT / f"{name}.pt"))
     return model.eval()
 

@@ -73,10 +73,11 @@ def make_bundle(out: Path, data: Path, work: Path, workers: int, threads: int, f
     t_all = time.perf_counter()
     report = out.parent / "training_report.json"
     stage1 = work / "bundle-stage1"
-    if not _has_blind_flights(data):  # a resumed run whose flights have begun skips to them
+    flights_begun = _has_blind_flights(data)
+    if not flights_begun:  # a resumed run whose flights have begun skips to them
         _stage(timings, "collect", ["collect", str(data), "--workers", str(workers), "--no-progress"])
     if blind:
-        if not (stage1 / "manifest.json").exists() or not _has_blind_flights(data):
+        if not (stage1 / "manifest.json").exists() or not flights_begun:
             _stage(timings, "train_stage1", _train_argv(data, work / "stage1", work / "stage1_report.json", RECIPE,
                                                         threads, workers=workers))
             _stage(timings, "export_stage1", ["export", str(work / "stage1" / "checkpoint.pt"), "--out", str(stage1),
