@@ -1,7 +1,12 @@
 """ArduSub protocol facts as plain data (DESIGN.md §10) and the pilot-input scaling both ways.
 
-Facts follow ArduSub 4.x (``ArduSub/joystick.cpp``, ``mode_manual.cpp``, ``GCS_Mavlink.cpp``,
-``RC_Channel``); where DESIGN.md §10 fixes a value (base_mode bits, FS_GCS timeout) it wins.
+Facts follow ArduSub 4.x (``ArduSub/joystick.cpp``, ``mode_manual.cpp``, ``GCS_MAVLink_Sub.cpp``,
+``RC_Channel``); where DESIGN.md §10 fixes a value (base_mode bits, FS_GCS timeout) it wins. The
+base_mode bits of §10 are those of ``GCS_MAVLINK_Sub::base_mode()`` on ArduPilot's master branch
+(stabilize, manual input and custom mode always; guided in AUTO/GUIDED/CIRCLE/POSHOLD; armed).
+Its ``handle_message`` counts a MANUAL_CONTROL from the GCS as a GCS heartbeat and as pilot
+input, an RC_CHANNELS_OVERRIDE as pilot input only, so a companion that drives by override must
+send its own HEARTBEAT to keep the GCS failsafe away (the bridge sends one at 2 Hz).
 The last section is this project's own vehicle configuration (aux servo outputs of the arm).
 """
 

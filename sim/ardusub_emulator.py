@@ -362,6 +362,7 @@ class ArduSubEmulator:
         return []
 
     def _gcs_seen(self, now: float) -> None:
+        """MANUAL_CONTROL: pilot input and a GCS heartbeat at once (ArduSub's GCS_MAVLINK_Sub::handle_message)."""
         self._last_gcs_s = now
         self._last_pilot_s = now
 
@@ -382,7 +383,9 @@ class ArduSubEmulator:
                 self._ovr[ch - 1], self._ovr_t[ch - 1] = value, now
             elif action is A.OverrideAction.RELEASE:
                 self._ovr[ch - 1], self._ovr_t[ch - 1] = 0, -math.inf
-        self._gcs_seen(now)
+        # Pilot input, not a GCS heartbeat: ArduSub refreshes only last_pilot_input_ms for an override,
+        # so a companion that sends overrides and no HEARTBEAT still meets the GCS failsafe.
+        self._last_pilot_s = now
 
     def _param_by(self, raw_id: bytes | str, index: int) -> str | None:
         name = raw_id.decode(errors="replace") if isinstance(raw_id, bytes) else str(raw_id)

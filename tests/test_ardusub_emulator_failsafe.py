@@ -71,6 +71,20 @@ def test_manual_control_counts_as_gcs_heartbeat():
     assert emu.armed and not emu.failsafe.gcs
 
 
+def test_rc_override_is_pilot_input_but_not_a_gcs_heartbeat():
+    # ArduSub: RC_CHANNELS_OVERRIDE refreshes last_pilot_input_ms only; the GCS failsafe wants a
+    # HEARTBEAT (or MANUAL_CONTROL) from the GCS system id.
+    emu, clock = _armed()
+    _send(emu, F.gcs_heartbeat())
+    start = clock()
+    while clock() - start < 4.0 and emu.armed:
+        _send(emu, F.rc_override({5: 1600}))
+        emu.update()
+        clock.advance(0.1)
+    assert emu.failsafe.gcs and not emu.failsafe.pilot_input and not emu.armed
+    assert 2.5 <= clock() - start <= 2.7
+
+
 def test_pilot_input_loss_goes_neutral_then_disarms_after_3_s():
     emu, clock = _armed(fs_gcs_enable=0)
     _send(emu, F.manual_control(x=1000))

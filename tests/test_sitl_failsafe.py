@@ -19,6 +19,14 @@ TOL_S = 0.1
 
 def _fly(sitl, source, seconds: float = 2.0):
     bridge = make_bridge(sitl, source)
+    send = bridge.link.send_heartbeat
+    bridge.heartbeats_sent_s = []  # SITL times of the companion's HEARTBEATs
+
+    def send_heartbeat(*args, **kwargs):
+        bridge.heartbeats_sent_s.append(sitl.clock())
+        return send(*args, **kwargs)
+
+    bridge.link.send_heartbeat = send_heartbeat
     ls = Lockstep(sitl, bridge)
     ls.call(lambda: bridge.prepare(arm=True, mode="MANUAL"))
     ls.run(seconds)
@@ -35,15 +43,18 @@ def _ticks_until(sitl, predicate, limit_s: float) -> float | None:
     return sitl.clock() if predicate() else None
 
 
-@pytest.mark.parametrize("emulator, timeout_s", [
-    (EmulatorConfig(), 2.5),  # GCS heartbeat lost → FS_GCS_ENABLE default: disarm
-    (EmulatorConfig(fs_gcs_enable=0), 3.0),  # pilot input lost (FS_PILOT_TIMEOUT default)
-    (EmulatorConfig(fs_gcs_enable=0, fs_pilot_timeout_s=1.0), 1.0),  # a configured timeout
+@pytest.mark.parametrize("emulator, timeout_s, since", [
+    # GCS heartbeat lost → FS_GCS_ENABLE default: disarm. Timed from the companion's last HEARTBEAT:
+    # its RC overrides are pilot input, not heartbeats (ArduSub).
+    (EmulatorConfig(), 2.5, "heartbeat"),
+    (EmulatorConfig(fs_gcs_enable=0), 3.0, "tick"),  # pilot input lost (FS_PILOT_TIMEOUT default)
+    (EmulatorConfig(fs_gcs_enable=0, fs_pilot_timeout_s=1.0), 1.0, "tick"),  # a configured timeout
 ], ids=["gcs_heartbeat", "pilot_input", "pilot_input_1s"])
-def test_bridge_killed_sitl_goes_neutral_then_disarms_within_timeout(emulator, timeout_s):
+def test_bridge_killed_sitl_goes_neutral_then_disarms_within_timeout(emulator, timeout_s, since):
     with make_sitl(emulator=emulator) as sitl:
         bridge, ls = _fly(sitl, GotoPilot(FAR))
-        t_last = bridge.log[-1].t_s  # the bridge's last tick, handled by the SITL at this SITL time
+        # the bridge's last tick (its last override), or its last HEARTBEAT, at the SITL time handled
+        t_last = bridge.log[-1].t_s if since == "tick" else bridge.heartbeats_sent_s[-1]
         ls.ticking = False
         bridge.close()  # killed: no more heartbeats, no more commands
         em = sitl.emulator
