@@ -25,10 +25,11 @@ from .schema import (
     standoff_point,
 )
 
-#: Default gripper grasp point in the body frame (FRD, m) with the arm in its ready pose, as
-#: measured on sim/model.py's TCP site (0.364, -0.001, 0.377). The vehicle model owns the true
-#: value; pass ``gripper_position_ned_m`` to ``update`` to use it.
-GRIPPER_OFFSET_BODY_M = (0.36, 0.0, 0.38)
+#: Default gripper grasp point in the body frame (FRD, m) with the arm in its ready pose: sim/model.py's
+#: TCP site, as the runtime's ``PlannerConfig.gripper_in_body_m`` (tests/test_tasks_program.py checks
+#: it against the MJCF). The vehicle model owns the true value; pass ``gripper_position_ned_m`` to
+#: ``update`` to use it.
+GRIPPER_OFFSET_BODY_M = (0.364, 0.0, 0.362)
 #: The drop point lies this far above the box centre.
 DROP_ABOVE_BOX_M = 0.35
 
