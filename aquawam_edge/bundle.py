@@ -207,6 +207,30 @@ def _check_candidates(f: BundleFile) -> tuple[list[str], np.ndarray | None]:
     return [], cand
 
 
+def _check_trust(manifest: dict) -> list[str]:
+    """The optional ``trust`` entry (export.trust_calibration): γ in (0, 1], κ ≥ 0, η > 0, σ_0 > 0;
+    and ``velocity_std_m_s``, the trust statistic's velocity scale: three positive numbers."""
+    diffs = []
+    scale = manifest.get("velocity_std_m_s")
+    if scale is not None and not (isinstance(scale, list) and len(scale) == 3 and all(_number(x) and x > 0 for x in scale)):
+        diffs.append(f"velocity_std_m_s: expected three positive numbers, found {scale!r}")
+    if "trust" not in manifest:
+        return diffs
+    trust = manifest["trust"]
+    if not isinstance(trust, dict):
+        return diffs + [f"trust: expected an object with gamma, kappa, eta, sigma0, found {type(trust).__name__}"]
+    for key, ok, want in (("gamma", lambda v: 0 < v <= 1, "in (0, 1]"), ("kappa", lambda v: v >= 0, "≥ 0"),
+                          ("eta", lambda v: v > 0, "> 0"), ("sigma0", lambda v: v > 0, "> 0")):
+        v = trust.get(key)
+        if not (_number(v) and ok(v)):
+            diffs.append(f"trust {key}: expected a finite number {want}, found {v!r}")
+    return diffs
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
 def load_bundle(path: str | Path, *, open_sessions: bool = True, require=REQUIRED) -> Bundle:
     """Verify and describe the bundle at ``path``; raise BundleMismatchError naming each difference.
 
@@ -226,7 +250,7 @@ def load_bundle(path: str | Path, *, open_sessions: bool = True, require=REQUIRE
     missing = [k for k in MANIFEST_KEYS if k not in manifest]
     if missing:
         raise BundleMismatchError(root, [f"{MANIFEST}: expected key {k!r}, found none" for k in missing])
-    diffs = _check_contract(manifest)
+    diffs = _check_contract(manifest) + _check_trust(manifest)
     files, candidates = {}, None
     listed = manifest["files"] if isinstance(manifest["files"], dict) else {}
     if not isinstance(manifest["files"], dict) or not all(isinstance(e, dict) for e in listed.values()):

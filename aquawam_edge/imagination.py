@@ -19,6 +19,7 @@ from .errors import NotReadyError
 from .graph_split import split_at_history
 from .layout import COMMAND_DIM, FULL, HISTORY, VEHICLE, H, K
 from .sessions import ManagedSession, SessionConfig, create_session
+from .trust import TrustConfig
 
 ESTIMATOR_HISTORY_DIM = VEHICLE.dim + COMMAND_DIM  # 32: vehicle state + command, velocity masked inside
 #: Predictor batch shards by default: two cores where there are two (README "Latency").
@@ -249,14 +250,29 @@ class OnnxOutcome:
 class Networks:
     """The bundle's networks as the planner uses them, sessions made and warmed up.
 
-    velocity_scale_m_s: the velocity normalisation (3,) of the trust statistic (TrustConfig)."""
+    trust: the trust statistic the bundle was calibrated for (:func:`trust_from_manifest`); give it
+    to the planner (``PlannerConfig(trust=...)``)."""
 
     vehicle: OnnxPredictor
     full: OnnxPredictor
     estimator: OnnxEstimator
     outcome: OnnxOutcome
     library: np.ndarray
-    velocity_scale_m_s: tuple[float, float, float]
+    trust: TrustConfig
+
+    @property
+    def velocity_scale_m_s(self) -> tuple[float, float, float]:
+        return self.trust.velocity_scale_m_s
+
+
+def trust_from_manifest(manifest: dict) -> TrustConfig:
+    """The trust statistic of a bundle: its velocity scale (``velocity_std_m_s``, the estimator's
+    training std) and, where ``aquawam export --data`` calibrated them on held-out blind windows,
+    its ``trust`` γ, κ, η, σ_0 (export.trust_calibration); TrustConfig's defaults otherwise."""
+    scale = tuple(float(x) for x in manifest.get("velocity_std_m_s", (1.0, 1.0, 1.0)))
+    cal = manifest.get("trust") or {}
+    fields_ = {k: float(cal[k]) for k in ("gamma", "kappa", "eta", "sigma0") if k in cal}
+    return TrustConfig(velocity_scale_m_s=scale, **fields_)
 
 
 def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_batch: int = 256,
@@ -281,8 +297,7 @@ def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_ba
                 pred.use_token_split(split, config.warmup_runs, free)
         return pred
 
-    scale = tuple(float(x) for x in bundle.manifest.get("velocity_std_m_s", (1.0, 1.0, 1.0)))
     return Networks(predictor(VEHICLE.dim, warmup_batch), predictor(FULL.dim, 101),
                     OnnxEstimator(make("estimator", VEHICLE.dim, 1)),
                     OnnxOutcome(make("outcome", FULL.dim, K)),
-                    np.asarray(bundle.candidates, np.float32), scale)
+                    np.asarray(bundle.candidates, np.float32), trust_from_manifest(bundle.manifest))

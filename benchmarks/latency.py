@@ -164,10 +164,8 @@ def _torch_networks(bundle, nets, threads: int) -> tuple[dict | None, str, dict]
 
 def _planner(vehicle, full, nets, outcome):
     from aquawam_edge.planner import Planner, PlannerConfig
-    from aquawam_edge.trust import TrustConfig
 
-    return Planner(vehicle, full, nets.library, nets.estimator, outcome,
-                   PlannerConfig(trust=TrustConfig(velocity_scale_m_s=nets.velocity_scale_m_s)))
+    return Planner(vehicle, full, nets.library, nets.estimator, outcome, PlannerConfig(trust=nets.trust))
 
 
 def run_benchmark(args: argparse.Namespace) -> dict:

@@ -223,12 +223,13 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
                  outcome: OutcomeHead, *, amortized: AmortizedPolicy | None = None,
                  episodes: EpisodeSet | None = None, recorded: dict[int, Windows] | None = None,
                  fp16: bool = True, n_candidates: int = 256, seed: int = 0, opset: int = OPSET,
-                 fingerprint: str | None = None, inference_form: bool = True) -> dict:
+                 fingerprint: str | None = None, inference_form: bool = True, trust: dict | None = None) -> dict:
     """Write the bundle folder atomically (built beside it, then renamed); returns the manifest.
 
     predictors: {19: …, 35: …}; recorded: windows per state width for the parity check;
     episodes: the play snippets' source; fingerprint: the training data's (default: episodes');
-    inference_form: the fp32 predictors in the inference form (export_predictor).
+    inference_form: the fp32 predictors in the inference form (export_predictor); trust: the trust
+    statistic's calibration (export.trust_calibration), written as the manifest's ``trust``.
     """
     out_dir = Path(out_dir)
     recorded = recorded or {}
@@ -280,6 +281,8 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
             "velocity_std_m_s": json.loads(velocity_scale(estimator)["velocity_std_m_s"]),
             "parity": parity,
         }
+        if trust is not None:
+            manifest["trust"] = trust
         (tmp / B.MANIFEST).write_text(json.dumps(manifest, indent=1))
         if out_dir.exists():
             shutil.rmtree(out_dir)

@@ -54,7 +54,9 @@ class RuntimePolicy:
     def reset(self, spec: TrialSpec, env) -> None:
         nets = _networks(self.bundle)
         first = spec.subgoals[0]
-        cfg = replace(self.base_config, score=replace(self.base_config.score, v_max_m_s=first.rule.v_max_m_s))
+        # the bundle's own trust statistic (its velocity scale, and κ, η where export calibrated them)
+        cfg = replace(self.base_config, score=replace(self.base_config.score, v_max_m_s=first.rule.v_max_m_s),
+                      trust=nets.trust)
         self.planner = Planner(nets.vehicle, nets.full, nets.library, nets.estimator, nets.outcome, cfg)
         self.feed = ProgramFeed(self.planner, has_object=env.layout.has_arm)
 

@@ -156,6 +156,11 @@ def test_train_then_export_cli_writes_a_verified_bundle(tmp_path, capsys):
     b = B.load_bundle(tmp_path / "bundle")
     assert b.dataset_fingerprint == es.fingerprint and b.candidates.shape == (12, L.H, 13)
     assert "amortized_35.onnx" in b.files or "amortized_19.onnx" in b.files
+    out = capsys.readouterr().out
+    # the synthetic play never holds its velocity for 10 s: no null window, so the trust statistic is
+    # left at the runtime's defaults, and export says why (tests/test_trust_calibration.py calibrates)
+    assert "trust" not in b.manifest
+    assert "trust not calibrated: no held-out window of 10 s" in out and "runtime uses its default κ, η" in out
     assert cli.main(["check-bundle", str(tmp_path / "bundle")]) == 0
     assert "OK" in capsys.readouterr().out
 

@@ -10,7 +10,6 @@ import pytest
 from aquawam_edge.layout import COMMAND_HIGH, COMMAND_LOW, FULL, H, K
 from aquawam_edge.planner import Planner, PlannerConfig
 from aquawam_edge.sessions import SessionConfig
-from aquawam_edge.trust import TrustConfig
 from fakes.runtime_fakes import ToyWorld, rest_state
 
 TINY = dict(width=16, token_dim=4)
@@ -39,7 +38,7 @@ def test_planner_runs_on_the_bundle_networks(bundle_dir):
                                                                             global_thread_pool=False))
     assert nets.vehicle.session.ready and nets.full.session.ready and len(nets.velocity_scale_m_s) == 3
     p = Planner(nets.vehicle, nets.full, nets.library, nets.estimator, nets.outcome,
-                PlannerConfig(trust=TrustConfig(velocity_scale_m_s=nets.velocity_scale_m_s)))
+                PlannerConfig(trust=nets.trust))
     s = rest_state()
     s[FULL.object_pos] = (0.05, 0.02, 0.03)
     w = ToyWorld(s)
