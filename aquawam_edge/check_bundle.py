@@ -29,11 +29,27 @@ def run(args: argparse.Namespace) -> int:
     m = bundle.manifest
     if args.json:
         print(json.dumps({"ok": True, "path": str(bundle.root), "files": sorted(bundle.files),
-                          "dataset_fingerprint": m["dataset_fingerprint"], "code_revision": m["code_revision"]}, indent=1))
+                          "dataset_fingerprint": m["dataset_fingerprint"], "code_revision": m["code_revision"],
+                          "trust": m.get("trust")}, indent=1))
         return 0
     print(f"bundle {bundle.root}: OK (format {m['format_version']}, code {m['code_revision'][:12]}, "
           f"data {str(m['dataset_fingerprint'])[:16]}, created {m['created_utc']})")
     for f in sorted(bundle.files.values(), key=lambda f: f.name):
         print(f"  {f.name:28s} {f.role:17s} S={str(f.state_dim):4s} {f.dtype:8s} opset={f.opset}")
     print(f"  candidates: {bundle.candidates.shape[0]} candidate command sequences of {bundle.candidates.shape[1]} steps")
+    print(f"  trust: {trust_line(m.get('trust'))}")
     return 0
+
+
+def trust_line(trust: dict | None) -> str:
+    """The trust statistic's calibration (export.trust_calibration) in one line."""
+    if not trust:
+        return "not calibrated: the runtime's default κ, η (export with --data to calibrate)"
+    delay = trust.get("detection_delay_s")
+    line = f"γ {trust['gamma']:g}, κ {trust['kappa']:.3g}, η {trust['eta']:.3g}, σ0 {trust['sigma0']:g}"
+    if "achieved_false_alarm_rate" in trust:
+        line += (f"; false alarms {trust['achieved_false_alarm_rate']:.3f} (stated {trust['false_alarm_rate']:g}) "
+                 f"on {trust['null_windows']} null windows of {trust['window_s']:g} s")
+    if delay is not None:
+        line += f", mean detection delay {delay:.1f} s on {trust['change_windows']} change windows"
+    return line

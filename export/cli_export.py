@@ -9,6 +9,7 @@ import torch
 
 from aquawam_edge import layout as L
 from aquawam_edge.bundle import load_bundle
+from aquawam_edge.check_bundle import trust_line
 from export.dataset import DatasetChangedError, EpisodeSet, make_windows
 from export.onnx_export import write_bundle
 from export.train import TrainConfig, load_checkpoint
@@ -62,12 +63,5 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: {len(manifest['files'])} files, verified")
     for name, p in sorted(manifest["parity"].items()):
         print(f"  {name:28s} parity {p['max_error']:.2g} (tolerance {p['tolerance']:g}, {p['unit']}; {p['inputs']})")
-    if trust is not None:
-        delay = trust["detection_delay_s"]
-        print(f"  trust: κ {trust['kappa']:.3g}, η {trust['eta']:.3g} at a false-alarm rate of "
-              f"{trust['achieved_false_alarm_rate']:.3f} (stated {trust['false_alarm_rate']:g}) on "
-              f"{trust['null_windows']} null windows of {trust['window_s']:g} s; mean detection delay "
-              f"{'n/a' if delay is None else f'{delay:.1f} s'} on {trust['change_windows']} change windows")
-    else:
-        print("  trust: not calibrated; the runtime uses its default κ, η")
+    print(f"  trust: {trust_line(trust)}")
     return 0

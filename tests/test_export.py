@@ -160,7 +160,7 @@ def test_train_then_export_cli_writes_a_verified_bundle(tmp_path, capsys):
     # the synthetic play never holds its velocity for 10 s: no null window, so the trust statistic is
     # left at the runtime's defaults, and export says why (tests/test_trust_calibration.py calibrates)
     assert "trust" not in b.manifest
-    assert "trust not calibrated: no held-out window of 10 s" in out and "runtime uses its default κ, η" in out
+    assert "trust not calibrated: no held-out window of 10 s" in out and "the runtime's default κ, η" in out
     assert cli.main(["check-bundle", str(tmp_path / "bundle")]) == 0
     assert "OK" in capsys.readouterr().out
 

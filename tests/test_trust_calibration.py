@@ -100,3 +100,18 @@ def test_check_bundle_names_a_bad_trust_entry(tmp_path, trust, named):
     path.write_text(json.dumps(manifest))
     with pytest.raises(BundleMismatchError, match=named):
         B.load_bundle(tmp_path / "rb", open_sessions=False)
+
+
+def test_check_bundle_prints_the_calibration(tmp_path, capsys):
+    from aquawam_edge import cli
+
+    random_bundle(tmp_path / "rb", width=16, token_dim=4, fp16=False)
+    assert cli.main(["check-bundle", str(tmp_path / "rb"), "--no-sessions"]) == 0
+    assert "trust: not calibrated" in capsys.readouterr().out
+    path = tmp_path / "rb" / B.MANIFEST
+    manifest = json.loads(path.read_text())
+    manifest["trust"] = calibrate_trust(_estimator(), _held(), false_alarm_rate=0.2)
+    path.write_text(json.dumps(manifest))
+    assert cli.main(["check-bundle", str(tmp_path / "rb"), "--no-sessions"]) == 0
+    out = capsys.readouterr().out
+    assert f"κ {manifest['trust']['kappa']:.3g}, η {manifest['trust']['eta']:.3g}" in out and "stated 0.2" in out
