@@ -33,8 +33,13 @@ from export.models import VelocityEstimator
 
 _VEL = L.StateLayout.velocity
 
-#: The stated false-alarm rate: the fraction of null windows in which trust may become full.
-FALSE_ALARM_RATE = 0.05
+#: The stated false-alarm rate: the fraction of null windows in which trust may become full. The two
+#: errors do not cost the same. A false alarm gives a steady vehicle's estimate full trust, which costs
+#: little: the estimator is then followed, as it is anyway within reach. A missed change holds the
+#: vehicle to the last DVL plan's commands, which are stale after one horizon (2 s), while it is
+#: pushed or its goal moves. So the rate is set high enough that a change is detected within about
+#: one horizon on the shipped data (mean delay 2.0 s at 0.5, 7.4 s at 0.05; models/README.md "Trust").
+FALSE_ALARM_RATE = 0.5
 WINDOW_S = 10.0
 NULL_MAX_CHANGE = 0.25
 CHANGE_MIN_CHANGE = 1.0

@@ -155,6 +155,8 @@ def test_shipped_bundle_passes_check_bundle():
     if report.exists():
         manifest = json.loads((BUNDLE / "manifest.json").read_text())
         assert json.loads(report.read_text())["dataset_fingerprint"] == manifest["dataset_fingerprint"]
+    trust = json.loads((BUNDLE / "manifest.json").read_text())["trust"]  # calibrated at export (--data)
+    assert trust["achieved_false_alarm_rate"] <= trust["false_alarm_rate"] and trust["null_windows"] > 0
 
 
 def test_a_collection_from_before_blind_flights_keeps_its_settings():
