@@ -138,18 +138,10 @@ def test_grasp_approach_comes_from_above_until_aligned():
     assert grasp_approach(-aligned) == pytest.approx(-aligned)
 
 
-def test_default_gripper_offset_is_the_simulated_tcp():
-    pytest.importorskip("mujoco")
-    from aquawam_edge.layout import neutral_command
-    from sim.env import AquaEnv
-    from sim.scenes import env_config_for, episode_for
-    from sim.tasks.program import GRIPPER_OFFSET_BODY_M
-    from sim.tasks.worlds import trial_spec
 
-    spec = trial_spec("pick red shallow", 0)
-    env = AquaEnv(env_config_for(spec))
-    env.reset(seed=0, options={"episode": episode_for(spec)})
-    env.step(neutral_command())
-    veh = env.vehicle
-    tcp, _ = veh.tcp_pose()
-    np.testing.assert_allclose(GRIPPER_OFFSET_BODY_M, veh.rotation().T @ (tcp - veh.position_ned_m()), atol=1e-3)
+def test_default_gripper_offset_is_the_runtimes_lever_arm():
+    # the runtime's lever arm is checked against the MJCF's TCP (tests/test_runtime_reach.py)
+    from aquawam_edge.planner import PlannerConfig
+    from sim.tasks.program import GRIPPER_OFFSET_BODY_M
+
+    np.testing.assert_allclose(GRIPPER_OFFSET_BODY_M, PlannerConfig().gripper_in_body_m, atol=1e-12)
