@@ -26,8 +26,8 @@ from .schema import (
 )
 
 #: Default gripper grasp point in the body frame (FRD, m) with the arm in its ready pose: sim/model.py's
-#: TCP site, as the runtime's ``PlannerConfig.gripper_in_body_m`` (tests: equal to it, and it to the MJCF). The vehicle model owns the true value; pass ``gripper_position_ned_m`` to
-#: ``update`` to use it.
+#: TCP site, as the runtime's ``PlannerConfig.gripper_in_body_m`` (tests: equal to it, and it to the
+#: MJCF). The vehicle model owns the true value; pass ``gripper_position_ned_m`` to ``update`` to use it.
 GRIPPER_OFFSET_BODY_M = (0.364, 0.0, 0.362)
 #: The drop point lies this far above the box centre.
 DROP_ABOVE_BOX_M = 0.35
