@@ -260,10 +260,6 @@ class Networks:
     library: np.ndarray
     trust: TrustConfig
 
-    @property
-    def velocity_scale_m_s(self) -> tuple[float, float, float]:
-        return self.trust.velocity_scale_m_s
-
 
 def trust_from_manifest(manifest: dict) -> TrustConfig:
     """The trust statistic of a bundle: its velocity scale (``velocity_std_m_s``, the estimator's

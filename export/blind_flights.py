@@ -19,12 +19,11 @@ from pathlib import Path
 
 from export.cli_train import _finite
 from export.dataset import BLIND_KIND, EpisodeSet
-from export.train import TrainConfig, estimator_report, load_checkpoint
+from export.train import estimator_report, held_out, load_checkpoint
 
 
-def held_out_flights(es: EpisodeSet, cfg: TrainConfig = TrainConfig(progress=False)) -> EpisodeSet:
-    _, held = es.split(cfg.held_out_fraction, cfg.seed)
-    flights = [e for e in held.episodes if e.kind == BLIND_KIND]
+def held_out_flights(es: EpisodeSet) -> EpisodeSet:
+    flights = [e for e in held_out(es).episodes if e.kind == BLIND_KIND]
     if not flights:
         raise SystemExit(f"{es.source}: no held-out blind flights (collect some with --blind N --extend)")
     return EpisodeSet(flights)

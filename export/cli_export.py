@@ -12,7 +12,7 @@ from aquawam_edge.bundle import load_bundle
 from aquawam_edge.check_bundle import trust_line
 from export.dataset import DatasetChangedError, EpisodeSet, make_windows
 from export.onnx_export import write_bundle
-from export.train import TrainConfig, load_checkpoint
+from export.train import held_out, load_checkpoint
 from export.trust_calibration import calibrate_trust
 
 
@@ -47,8 +47,7 @@ def run(args: argparse.Namespace) -> int:
         recorded = {S: make_windows(episodes.at_scale(S), stride=50) for S in (L.VEHICLE.dim, L.FULL.dim)
                     if S <= episodes.state_dim}
         # the checkpoint's own held-out split (its training config), so no window it learned from is used
-        cfg = {**vars(TrainConfig()), **extra.get("report", {}).get("config", {})}
-        _, held = episodes.split(cfg["held_out_fraction"], cfg["seed"])
+        held = held_out(episodes, extra.get("report", {}).get("config"))
         try:
             trust = calibrate_trust(models["estimator"], held)
         except ValueError as exc:  # too little held-out flight to calibrate on: say so, keep the defaults

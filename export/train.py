@@ -232,6 +232,13 @@ def save_checkpoint(path, models: dict[str, nn.Module], fingerprint: str, extra:
     torch.save({"models": blob, "dataset_fingerprint": fingerprint, "extra": extra or {}}, path)
 
 
+def held_out(es: EpisodeSet, config: dict | None = None) -> EpisodeSet:
+    """The held-out part of ``es`` as training split it: by ``config``, a checkpoint's recorded
+    training config (its report's ``config``; TrainConfig's defaults where absent)."""
+    cfg = {**vars(TrainConfig()), **(config or {})}
+    return es.split(cfg["held_out_fraction"], cfg["seed"])[1]
+
+
 def load_checkpoint(path) -> tuple[dict[str, nn.Module], str, dict]:
     """(models by name, dataset fingerprint, extra) from ``save_checkpoint``."""
     blob = torch.load(path, map_location="cpu", weights_only=False)

@@ -36,7 +36,7 @@ def test_planner_runs_on_the_bundle_networks(bundle_dir):
 
     nets = networks_from_bundle(load_bundle(bundle_dir), SessionConfig(providers=("CPUExecutionProvider",),
                                                                             global_thread_pool=False))
-    assert nets.vehicle.session.ready and nets.full.session.ready and len(nets.velocity_scale_m_s) == 3
+    assert nets.vehicle.session.ready and nets.full.session.ready and len(nets.trust.velocity_scale_m_s) == 3
     p = Planner(nets.vehicle, nets.full, nets.library, nets.estimator, nets.outcome,
                 PlannerConfig(trust=nets.trust))
     s = rest_state()
