@@ -43,14 +43,27 @@ def rotvec_to_matrix(rv: np.ndarray) -> np.ndarray:
 
 
 def rotate(rv: np.ndarray, u: np.ndarray, inverse: bool = False) -> np.ndarray:
-    """R u (or Rᵀ u) for rotation vectors rv and vectors u (..., 3), without forming R (Rodrigues:
-    R u = c u + s k × u + (1 − c)(k · u) k; Rᵀ turns by −θ)."""
-    theta = np.sqrt(np.einsum("...i,...i->...", rv, rv))
-    k = rv / np.where(theta < 1e-12, 1.0, theta)[..., None]
-    c, s = np.cos(theta)[..., None], np.sin(theta)[..., None]
+    """R u (or Rᵀ u) for rotation vectors rv and vectors u (..., 3), without forming R (Rodrigues in
+    the rotation vector itself, θ = ‖rv‖: R u = cos θ u + (sin θ / θ) rv × u + ((1 − cos θ) / θ²)(rv · u) rv;
+    Rᵀ turns by −θ). Written per component: on the planner's (B, H, 3) batches np.cross and einsum
+    cost more in their own set-up than in arithmetic."""
+    x, y, z = rv[..., 0], rv[..., 1], rv[..., 2]
+    u0, u1, u2 = u[..., 0], u[..., 1], u[..., 2]
+    t2 = x * x + y * y + z * z
+    theta = np.sqrt(t2)
+    tiny = theta < 1e-8
+    safe = np.where(tiny, 1.0, theta)
+    c = np.cos(theta)
+    a = np.where(tiny, 1.0, np.sin(theta) / safe)
+    b = np.where(tiny, 0.5, 2.0 * np.square(np.sin(0.5 * theta) / safe))  # 1 − cos θ = 2 sin²(θ/2)
     if inverse:
-        s = -s
-    return c * u + s * np.cross(k, u) + (1.0 - c) * np.einsum("...i,...i->...", k, u)[..., None] * k
+        a = -a
+    bd = b * (x * u0 + y * u1 + z * u2)
+    out = np.empty(np.broadcast_shapes(rv.shape, u.shape), np.result_type(rv, u, np.float64))
+    out[..., 0] = c * u0 + a * (y * u2 - z * u1) + bd * x
+    out[..., 1] = c * u1 + a * (z * u0 - x * u2) + bd * y
+    out[..., 2] = c * u2 + a * (x * u1 - y * u0) + bd * z
+    return out
 
 
 def matrix_to_rotvec(m: np.ndarray) -> np.ndarray:
@@ -77,10 +90,28 @@ def matrix_to_rotvec(m: np.ndarray) -> np.ndarray:
     return out
 
 
+def _step_means(now: np.ndarray, ahead: np.ndarray) -> np.ndarray:
+    """(B, H, 3) float64: each step's mean of its start and end value, the first step starting at now (3,)."""
+    ahead = np.asarray(ahead, np.float64)
+    m = np.empty(ahead.shape)
+    np.add(ahead[:, 0], np.asarray(now, np.float64), out=m[:, 0])
+    np.add(ahead[:, 1:], ahead[:, :-1], out=m[:, 1:])
+    m *= 0.5
+    return m
+
+
+def hull_turn(rate_body_rad_s: np.ndarray, rates: np.ndarray, dt_s: float = DT_S) -> tuple[np.ndarray, np.ndarray]:
+    """(θ_k, the turn of each step) (B, H, 3): θ_k = Σ ω̄ dt, the hull's attitude relative to now as a
+    rotation vector (exact for turns about one axis), from the rate now (3,) and the predicted rates."""
+    w_m = _step_means(rate_body_rad_s, rates)
+    w_m *= dt_s
+    return np.cumsum(w_m, axis=1), w_m
+
+
 def track_static_object(position_gripper_m: np.ndarray, rotvec_gripper_rad: np.ndarray,
                         velocity_body_m_s: np.ndarray, rate_body_rad_s: np.ndarray,
                         velocities: np.ndarray, rates: np.ndarray, gripper_in_body_m: np.ndarray,
-                        gripper_to_body: np.ndarray, out_position: np.ndarray, out_rotvec: np.ndarray | None = None,
+                        gripper_to_body: np.ndarray, out_position: np.ndarray | None, out_rotvec: np.ndarray | None = None,
                         dt_s: float = DT_S) -> None:
     """The pose of a world-fixed object in the gripper frame along B imagined futures.
 
@@ -88,7 +119,9 @@ def track_static_object(position_gripper_m: np.ndarray, rotvec_gripper_rad: np.n
     velocity_body_m_s, rate_body_rad_s (3,): the hull's velocity over ground and rate now;
     velocities, rates (B, H, 3): predicted ŝ_{t+1..t+H} velocity and angular-rate channels;
     gripper_in_body_m (3,): the gripper point in the body frame (the arm holds its pose);
-    gripper_to_body (3, 3): R_bg. Writes out_position (B, H, 3) and, if given, out_rotvec (B, H, 3).
+    gripper_to_body (3, 3): R_bg. Writes out_position (B, H, 3) and out_rotvec (B, H, 3), each if
+    given (the rotation depends on the rates alone, so the planner tracks every candidate's position
+    and only the chosen one's rotation).
 
     Rigid-body kinematics, vectorised over candidates and steps: the hull's attitude relative to
     now is R_k = exp([θ_k]×) with θ_k = Σ ω̄ dt (exact for turns about one axis, the grasp-scale
@@ -97,20 +130,19 @@ def track_static_object(position_gripper_m: np.ndarray, rotvec_gripper_rad: np.n
     object sits at R_kᵀ (p_0 − x_k) in the body frame.
     """
     r_bg = np.asarray(gripper_to_body, np.float64)
-    lever = np.asarray(gripper_in_body_m, np.float64)
-    v = velocities.astype(np.float64)
-    w = rates.astype(np.float64)
-    v_prev = np.concatenate([np.broadcast_to(np.asarray(velocity_body_m_s, np.float64), (v.shape[0], 1, 3)),
-                             v[:, :-1]], axis=1)
-    w_prev = np.concatenate([np.broadcast_to(np.asarray(rate_body_rad_s, np.float64), (w.shape[0], 1, 3)),
-                             w[:, :-1]], axis=1)
-    v_m = 0.5 * (v + v_prev)
-    w_m = 0.5 * (w + w_prev) * dt_s  # the turn of each step
-    theta = np.cumsum(w_m, axis=1)
-    x = np.cumsum(rotate(theta - 0.5 * w_m, v_m), axis=1) * dt_s  # Σ R(θ̄) v̄ dt
-    p0 = r_bg @ np.asarray(position_gripper_m, np.float64) + lever
-    p_b = rotate(theta, p0 - x, inverse=True)  # R_kᵀ (p_0 − x_k)
-    out_position[:] = (p_b - lever) @ r_bg  # R_bgᵀ (p − lever), row-wise
+    theta, w_m = hull_turn(rate_body_rad_s, rates, dt_s)
+    if out_position is not None:
+        lever = np.asarray(gripper_in_body_m, np.float64)
+        v_m = _step_means(velocity_body_m_s, velocities)
+        w_m *= -0.5
+        w_m += theta  # the midpoint attitude θ_k − ½ (the step's turn)
+        x = np.cumsum(rotate(w_m, v_m), axis=1)
+        x *= dt_s  # Σ R(θ̄) v̄ dt
+        p0 = r_bg @ np.asarray(position_gripper_m, np.float64) + lever
+        np.subtract(p0, x, out=x)
+        p_b = rotate(theta, x, inverse=True)  # R_kᵀ (p_0 − x_k)
+        p_b -= lever
+        out_position[:] = p_b @ r_bg  # R_bgᵀ (p − lever), row-wise
     if out_rotvec is not None:
         # R_obj_in_gripper(t+k) = R_bgᵀ R_kᵀ R_bg R_rel(t): the hull turned by R_k under it.
         r_end = rotvec_to_matrix(theta)

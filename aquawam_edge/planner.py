@@ -392,11 +392,11 @@ class Planner:
         best = int(np.argmin(scores))
         self._future[:] = x[best]
         self._plan[:] = a[best]
-        if kin:
+        if kin:  # its positions came with x[best]
             f = self._future[None]
             track_static_object(st[fo.object_pos], st[fo.object_rot], st[fo.velocity], st[fo.angular_rate],
                                 f[:, :, fo.velocity], f[:, :, fo.angular_rate], self._lever, self._r_bg,
-                                f[:, :, fo.object_pos], f[:, :, fo.object_rot])
+                                None, f[:, :, fo.object_rot])
         self._gripper(command, level, yaw_cmd, yaw_err)
         t2 = time.perf_counter()
         return (t1 - t) * 1e3, 0.0, (t2 - t1) * 1e3

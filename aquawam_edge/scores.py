@@ -60,14 +60,18 @@ def J(states: np.ndarray, actions: np.ndarray, goal_velocity_body_m_s: np.ndarra
     v = states[:, :, FULL.velocity]
     w = states[:, :, FULL.angular_rate]
     a = actions[:, :, THRUSTERS]
-    d = v - np.asarray(goal_velocity_body_m_s, np.float32)
-    speed = np.sqrt(np.einsum("bhi,bhi->bh", v, v))  # (B, H)
-    goal = np.sqrt(np.einsum("bhi,bhi->bh", d, d)).sum(axis=1)
-    thrust = np.einsum("bhi,bhi->b", a, a)
+    g = np.asarray(goal_velocity_body_m_s, np.float32)
+    # Norms written per component: einsum's set-up costs more than its arithmetic on (128, 20, 3).
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    speed = np.sqrt(vx * vx + vy * vy + vz * vz)  # (B, H)
+    dx, dy, dz = vx - g[0], vy - g[1], vz - g[2]
+    goal = np.sqrt(dx * dx + dy * dy + dz * dz).sum(axis=1)
+    thrust = np.square(a).reshape(a.shape[0], -1).sum(axis=1)
     excess = np.maximum(speed.max(axis=1) - config.v_max_m_s, 0.0)
+    wx, wy, wz = w[..., 0], w[..., 1], w[..., 2]
     if goal_yaw_rate_rad_s:
-        w = w - np.array([0.0, 0.0, goal_yaw_rate_rad_s], np.float32)
-    spin = np.sqrt(np.einsum("bhi,bhi->bh", w, w)).sum(axis=1)
+        wz = wz - np.float32(goal_yaw_rate_rad_s)
+    spin = np.sqrt(wx * wx + wy * wy + wz * wz).sum(axis=1)
     res = config.lambda_g * goal + config.lambda_u * thrust + config.lambda_s * excess + config.lambda_omega * spin
     if out is None:
         return res

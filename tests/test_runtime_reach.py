@@ -42,6 +42,21 @@ def test_a_resting_object_follows_the_hulls_motion_exactly():
         np.testing.assert_allclose(rot[0, k], [0.0, 0.0, -yaw], atol=1e-9)
 
 
+def test_the_position_and_the_rotation_of_the_object_can_be_tracked_alone():
+    """The planner tracks every candidate's object position and only the chosen one's rotation."""
+    rng = np.random.default_rng(4)
+    args = (rng.normal(0, 0.05, 3), rng.normal(0, 0.3, 3), rng.normal(0, 0.05, 3), rng.normal(0, 0.3, 3),
+            rng.normal(0, 0.05, (7, H, 3)), rng.normal(0, 0.3, (7, H, 3)), LEVER, rotvec_to_matrix(rng.normal(0, 1, 3)))
+    pos, rot = np.zeros((7, H, 3)), np.zeros((7, H, 3))
+    track_static_object(*args, pos, rot)
+    pos_alone, rot_alone = np.full((7, H, 3), np.nan), np.full((7, H, 3), np.nan)
+    track_static_object(*args, pos_alone)
+    track_static_object(*args, None, rot_alone)
+    np.testing.assert_array_equal(pos_alone, pos)
+    np.testing.assert_array_equal(rot_alone, rot)
+    assert np.abs(rot).max() > 0.1 and np.abs(pos).max() > 0.05
+
+
 def test_rotation_vectors_round_trip_including_half_turns():
     rng = np.random.default_rng(0)
     axes = rng.normal(size=(200, 3))
