@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -36,6 +37,7 @@ class ShardWorker:
         self._go, self._done = threading.Event(), threading.Event()
         self._fn = None
         self._error: BaseException | None = None
+        self.finished_s = 0.0  # perf_counter when the last call ended
         self._closed = False
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
         self._thread.start()
@@ -50,6 +52,7 @@ class ShardWorker:
                 self._fn()
             except BaseException as exc:  # handed to the caller by join()
                 self._error = exc
+            self.finished_s = time.perf_counter()
             self._done.set()
 
     def start(self, fn) -> None:
@@ -77,16 +80,25 @@ class OnnxPredictor:
     shards: run a batch of at least ``shards · min_shard`` candidates as that many contiguous parts, the
     first on the caller's thread and each other on its own ShardWorker (sessions with one intra-op
     thread: each part on one core). Each candidate's rows are computed alone, so the states are the
-    same as in one run."""
+    same as in one run, however the batch is cut.
+
+    The cut follows the parts' measured speeds (rows per second from the common start to each
+    part's end, a running mean with weight ``balance_rate``): a part on a core that woke late or runs
+    slower gets fewer rows, so the parts end together. ``balance_rate`` 0 keeps equal parts."""
+
+    #: The least and most speed of a part relative to the caller's part that the cut assumes.
+    SPEED_RANGE = (1 / 3, 3.0)
 
     def __init__(self, session: ManagedSession, state_dim: int, max_batch: int = 256, shards: int = 1,
-                 min_shard: int = 16) -> None:
+                 min_shard: int = 16, balance_rate: float = 0.25) -> None:
         if state_dim not in (VEHICLE.dim, FULL.dim):
             raise ValueError(f"state_dim must be {VEHICLE.dim} or {FULL.dim}, got {state_dim}")
         if max_batch < 1:
             raise ValueError(f"max_batch must be >= 1, got {max_batch}")
         if shards < 1 or min_shard < 1:
             raise ValueError(f"shards and min_shard must be >= 1, got {shards}, {min_shard}")
+        if not 0 <= balance_rate <= 1:
+            raise ValueError(f"balance_rate must be in [0, 1], got {balance_rate}")
         s = state_dim
         session.expect({"state": (1, s), "history": (1, HISTORY, s + COMMAND_DIM), "actions": (None, H, COMMAND_DIM)},
                        {"states": (None, H, s)})
@@ -100,6 +112,8 @@ class OnnxPredictor:
         self.token_split: TokenSplit | None = None
         self.min_shard = min_shard
         self._workers = [ShardWorker(f"{session.name}-shard{i}") for i in range(1, shards)]
+        self.balance_rate = balance_rate
+        self.part_speed = np.ones(shards)  # each part's speed relative to the caller's (index 0)
         self._shard_bindings = [session.session.io_binding() for _ in range(shards)]
 
     @property
@@ -112,13 +126,26 @@ class OnnxPredictor:
             w.close()
         self._workers = []
         self._shard_bindings = self._shard_bindings[:1]
+        self.part_speed = self.part_speed[:1]
+
+    def cut(self, b: int) -> list[int]:
+        """The edges [0, …, b] of the parts a batch of b runs in (as many parts as shards, fewer when a
+        part would have under min_shard rows), sized by part_speed."""
+        n = min(self.shards, max(1, b // self.min_shard))
+        if n == 1:
+            return [0, b]
+        w = np.cumsum(self.part_speed[:n])
+        edges = [0] + [int(round(b * x)) for x in w[:-1] / w[-1]] + [b]
+        lo = min(self.min_shard // 2, b // n)  # never a sliver, whatever the speeds say
+        for i in range(1, n):
+            edges[i] = min(max(edges[i], edges[i - 1] + lo), b - (n - i) * lo)
+        return edges
 
     def _run_sharded(self, session, bindings, inputs: dict, acts: np.ndarray, out: np.ndarray) -> None:
         """Bind ``inputs`` (the same for every part), acts[lo:hi] and out[lo:hi], then run, for each
-        part [lo, hi) of the batch."""
-        b = out.shape[0]
-        n = min(self.shards, max(1, b // self.min_shard))
-        edges = [round(i * b / n) for i in range(n + 1)]
+        part [lo, hi) of the batch (``cut``)."""
+        edges = self.cut(out.shape[0])
+        n = len(edges) - 1
         for binding, lo, hi in zip(bindings[:n], edges[:-1], edges[1:]):
             for name, buf in inputs.items():
                 binding.bind_cpu_input(name, buf)
@@ -127,11 +154,13 @@ class OnnxPredictor:
         if n == 1:
             session.run_with_iobinding(bindings[0])
             return
+        t0 = time.perf_counter()
         for w, binding in zip(self._workers[: n - 1], bindings[1:n]):
             w.start(lambda binding=binding: session.run_with_iobinding(binding))
         try:
             session.run_with_iobinding(bindings[0])
         finally:
+            mine = time.perf_counter() - t0
             errors = []
             for w in self._workers[: n - 1]:  # every part ends before a binding is reused
                 try:
@@ -140,6 +169,12 @@ class OnnxPredictor:
                     errors.append(exc)
         if errors:
             raise errors[0]
+        if self.balance_rate:
+            rows = np.diff(edges)
+            took = np.array([mine] + [w.finished_s - t0 for w in self._workers[: n - 1]])
+            speed = rows / np.maximum(took, 1e-9)
+            rel = np.clip(speed / speed[0], *self.SPEED_RANGE)
+            self.part_speed[:n] += self.balance_rate * (rel - self.part_speed[:n])
 
     def use_token_split(self, split: "TokenSplit", warmup_runs: int, warmup_batch: int) -> None:
         """Run as token graph + rollout graph from now on (same math: the full graph's cut, checked

@@ -53,6 +53,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run the predictors as whole graphs (token recomputed in every imagine call)")
     p.add_argument("--gap-ms", type=float, default=2.0,
                    help="untimed pause before each timed call, ms (default 2; see measure())")
+    p.add_argument("--block", type=int, default=1,
+                   help="calls of one framework in a row before the other's (default 1: strictly alternating; "
+                        "see measure())")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
     p.add_argument("--guard", action="store_true",
                    help="exit 3 if onnxruntime's imagine at B=128 p50 is slower than torch eager's in this run")
@@ -109,27 +112,38 @@ def scene(object_visible: bool) -> "Observation":  # noqa: F821
 
 # --- measuring -----------------------------------------------------------------------------------
 
-def measure(fns: dict[str, callable], runs: int, warmup: int, gap_s: float = 0.0) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """(wall ms, process CPU ms) per call, (runs,) each, for each function, interleaved, the order swapped
-    every run. CPU time counts every thread of the process: on a shared machine it shows the work a call
-    costs when wall time mostly shows the wait for a core. gap_s: an untimed pause before each call, so
-    one framework's pool threads, still spinning after its call (onnxruntime's global pool cannot be
-    told not to), do not run into the other's timed call (decisions come every 0.5 s anyway)."""
+def measure(fns: dict[str, callable], runs: int, warmup: int, gap_s: float = 0.0,
+            block: int = 1) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """(wall ms, process CPU ms) per call, (runs,) each, for each function, interleaved in blocks of
+    ``block`` calls, the order of the functions swapped every block. CPU time counts every thread of
+    the process: on a shared machine it shows the work a call costs when wall time mostly shows the
+    wait for a core. gap_s: an untimed pause before each call, so one framework's pool threads, still
+    spinning after its call (onnxruntime's global pool cannot be told not to), do not run into the
+    other's timed call (decisions come every 0.5 s anyway).
+
+    block: with 1 every call follows the other framework's call, whose weights and activations have
+    just gone through the same caches: on this host that costs onnxruntime's imagine at B = 128 about
+    1 ms (README "Latency"), a cost the runtime on a vehicle, where no second framework runs, does not
+    pay. Larger blocks keep both frameworks under the same drift of the machine while most calls
+    follow a call of their own; the first call of every block is still counted."""
+    if block < 1:
+        raise ValueError(f"block must be >= 1, got {block}")
     for _ in range(warmup):
         for f in fns.values():
             f()
     wall = {k: np.empty(runs) for k in fns}
     cpu = {k: np.empty(runs) for k in fns}
     items = list(fns.items())
-    for i in range(runs):
-        for name, f in (items if i % 2 == 0 else items[::-1]):
-            if gap_s:
-                time.sleep(gap_s)
-            c0 = time.process_time()
-            t0 = time.perf_counter()
-            f()
-            wall[name][i] = (time.perf_counter() - t0) * 1e3
-            cpu[name][i] = (time.process_time() - c0) * 1e3
+    for j, first in enumerate(range(0, runs, block)):
+        for name, f in (items if j % 2 == 0 else items[::-1]):
+            for i in range(first, min(first + block, runs)):
+                if gap_s:
+                    time.sleep(gap_s)
+                c0 = time.process_time()
+                t0 = time.perf_counter()
+                f()
+                wall[name][i] = (time.perf_counter() - t0) * 1e3
+                cpu[name][i] = (time.process_time() - c0) * 1e3
     return {k: (wall[k], cpu[k]) for k in fns}
 
 
@@ -224,7 +238,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         for k, (name, (ort_fn, torch_fn)) in enumerate(workloads.items()):
             print(f"bench [{k + 1}/{len(workloads)}] {name}", file=sys.stderr, flush=True)  # a full run takes minutes
             fns = {"onnxruntime": ort_fn, **({"torch": torch_fn} if torch_fn else {})}
-            times = measure(fns, runs, warmup, args.gap_ms * 1e-3)
+            times = measure(fns, runs, warmup, args.gap_ms * 1e-3, args.block)
             entry = stats(*times["onnxruntime"])
             t = stats(*times["torch"]) if "torch" in times else None
             entry["torch_eager_p50_ms"] = t["p50_ms"] if t else None
@@ -256,13 +270,16 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             "machine": machine,
             "providers": list(nets.vehicle.session.providers),
             "token_split": nets.vehicle.token_split is not None,
+            # each shard's measured speed relative to the caller's at the end (OnnxPredictor.cut)
+            "part_speed": {"predictor_19": nets.vehicle.part_speed.round(3).tolist(),
+                           "predictor_35": nets.full.part_speed.round(3).tolist()},
             "threads": {"intra_op": intra, "inter_op": 1, "shards": args.shards, "global_pool": list(global_thread_pool_sizes() or ()),
                         "torch": args.threads if twins else None},
             "torch_eager": {"available": twins is not None, "note": torch_note, "parity_max_abs": parity_errs,
                             "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY")},
             "bundle": {"path": str(path) if source != "random (export.random_bundle, seed 0, paper sizes)" else None,
                        "source": source, "code_revision": bundle.manifest.get("code_revision")},
-            "runs": runs, "warmup": warmup, "quick": bool(args.quick), "gap_ms": args.gap_ms,
+            "runs": runs, "warmup": warmup, "quick": bool(args.quick), "gap_ms": args.gap_ms, "block": args.block,
             "guard": {"rule": "imagine_b128 onnxruntime p50 <= torch eager p50 (same run)", "ok": bool(guard_ok)},
         }
 
@@ -279,9 +296,12 @@ def table(doc: dict) -> str:
              f"torch {m['torch'] or 'not installed'}; load average {m.get('load_average_1min')} -> "
              f"{m.get('load_average_1min_end')}",
              f"providers {doc['providers']}; onnxruntime threads intra {th['intra_op']} inter {th['inter_op']} "
-             f"(global pool {th['global_pool']}), {th.get('shards', 1)} shard(s); token split {doc['token_split']}; {doc['torch_eager']['note']}",
-             f"bundle: {doc['bundle']['source']}; {doc['runs']} runs after {doc['warmup']} warm-up, interleaved, "
-             f"{doc['gap_ms']} ms apart",
+             f"(global pool {th['global_pool']}), {th.get('shards', 1)} shard(s)"
+             + (f" (part speeds {doc['part_speed']['predictor_19']} / {doc['part_speed']['predictor_35']})"
+                if doc.get("part_speed") and th.get("shards", 1) > 1 else "")
+             + f"; token split {doc['token_split']}; {doc['torch_eager']['note']}",
+             f"bundle: {doc['bundle']['source']}; {doc['runs']} runs after {doc['warmup']} warm-up, interleaved"
+             f"{' in blocks of ' + str(doc['block']) if doc.get('block', 1) > 1 else ''}, {doc['gap_ms']} ms apart",
              f"fp32 matmul peak {doc['matmul_peak_gflops']:.0f} GFLOP/s (numpy {doc['matmul']['numpy']:.0f}"
              + (f", torch {doc['matmul']['torch']:.0f}" if "torch" in doc["matmul"] else "")
              + f", {doc['matmul']['size']}^3); imagine B=128: {_f(doc['imagine_b128_gflops'], '{:.0f}')} GFLOP/s = "

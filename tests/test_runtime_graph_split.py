@@ -92,6 +92,53 @@ def test_sharded_imagine_gives_the_unsharded_states(bundle_dir, token_split):
     np.testing.assert_array_equal(three.full.imagine(state, hist, acts), one.full.imagine(state, hist, acts))
 
 
+def test_the_cut_follows_the_parts_speeds_and_never_leaves_a_sliver(bundle_dir):
+    from aquawam_edge.bundle import load_bundle
+    from aquawam_edge.imagination import networks_from_bundle
+
+    p = networks_from_bundle(load_bundle(bundle_dir), CPU_ONLY, max_batch=128, warmup_batch=8, shards=2).vehicle
+    assert p.cut(128) == [0, 64, 128] and p.cut(101) == [0, 50, 101]
+    p.part_speed[:] = (1.0, 0.5)  # the worker's part runs at half the caller's speed
+    assert p.cut(128) == [0, 85, 128]
+    p.part_speed[:] = (1.0, 0.01)
+    assert p.cut(128) == [0, 128 - p.min_shard // 2, 128]
+    assert p.cut(20) == [0, 20]  # under two parts of min_shard rows: one part
+    p.close()
+
+
+def test_a_slow_part_gets_fewer_rows_and_the_states_stay_the_same(bundle_dir):
+    """The cut moves toward the caller when the worker's part ends late (a core that woke late);
+    however it moves, every candidate's states are the unsharded ones, bit for bit."""
+    import time
+
+    from aquawam_edge.bundle import load_bundle
+    from aquawam_edge.imagination import networks_from_bundle
+
+    bundle = load_bundle(bundle_dir)
+    one = networks_from_bundle(bundle, CPU_ONLY, max_batch=64, warmup_batch=8, shards=1).full
+    p = networks_from_bundle(bundle, CPU_ONLY, max_batch=64, warmup_batch=8, shards=2).full
+    p.min_shard = 4
+    p.part_speed[:] = 1.0  # whatever the warm-up runs measured
+    worker = p._workers[0]
+    start = worker.start
+    worker.start = lambda fn: start(lambda: (time.sleep(0.02), fn()))
+    rng = np.random.default_rng(5)
+    state = rng.standard_normal(FULL.dim).astype(np.float32)
+    hist = (0.1 * rng.standard_normal((16, FULL.dim + 13))).astype(np.float32)
+    cuts = []
+    for _ in range(6):
+        acts = rng.uniform(-1, 1, (64, H, 13)).astype(np.float32)
+        cuts.append(p.cut(64)[1])
+        np.testing.assert_array_equal(p.imagine(state, hist, acts), one.imagine(state, hist, acts))
+    assert cuts[0] == 32 and cuts == sorted(cuts) and cuts[-1] > 40
+    assert p.part_speed[1] < 0.6
+    p.balance_rate = 0.0  # off: the cut stays where it is
+    before = p.cut(64)
+    p.imagine(state, hist, acts)
+    assert p.cut(64) == before
+    p.close()
+
+
 def test_a_shard_workers_error_reaches_the_caller():
     from aquawam_edge.imagination import ShardWorker
 
