@@ -65,9 +65,25 @@ def test_bench_json_records_peak_flops_machine_providers_and_threads(bench):
     assert {"cpu", "onnxruntime", "numpy", "torch", "python"} <= set(doc["machine"])
     assert doc["torch_eager"]["available"] and max(doc["torch_eager"]["parity_max_abs"].values()) < 1e-3
     assert isinstance(doc["guard"]["ok"], bool)
+    assert doc["block"] == 1 and doc["threads"]["shards"] == len(doc["part_speed"]["predictor_19"])
 
 
 def test_bench_prints_a_table_of_the_workloads(bench):
     _, stdout = bench
     for name in DECISIONS + ("imagine_b128", "matmul peak", "guard"):
         assert name in stdout
+
+
+def test_measure_interleaves_the_frameworks_in_blocks_swapping_their_order():
+    from benchmarks.latency import measure
+
+    calls = []
+    times = measure({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, runs=6, warmup=1, block=2)
+    assert calls[:2] == ["a", "b"]  # warm-up
+    assert "".join(calls[2:]) == "aabbbbaaaabb"
+    assert all(w.shape == (6,) and c.shape == (6,) for w, c in times.values())
+    calls.clear()
+    measure({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, runs=3, warmup=0)
+    assert "".join(calls) == "abbaab"  # block 1: call by call
+    with pytest.raises(ValueError, match="block"):
+        measure({"a": lambda: None}, runs=2, warmup=0, block=0)
