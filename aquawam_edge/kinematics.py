@@ -100,7 +100,7 @@ def _step_means(now: np.ndarray, ahead: np.ndarray) -> np.ndarray:
     return m
 
 
-def hull_turn(rate_body_rad_s: np.ndarray, rates: np.ndarray, dt_s: float = DT_S) -> tuple[np.ndarray, np.ndarray]:
+def _hull_turn(rate_body_rad_s: np.ndarray, rates: np.ndarray, dt_s: float = DT_S) -> tuple[np.ndarray, np.ndarray]:
     """(θ_k, the turn of each step) (B, H, 3): θ_k = Σ ω̄ dt, the hull's attitude relative to now as a
     rotation vector (exact for turns about one axis), from the rate now (3,) and the predicted rates."""
     w_m = _step_means(rate_body_rad_s, rates)
@@ -130,7 +130,7 @@ def track_static_object(position_gripper_m: np.ndarray, rotvec_gripper_rad: np.n
     object sits at R_kᵀ (p_0 − x_k) in the body frame.
     """
     r_bg = np.asarray(gripper_to_body, np.float64)
-    theta, w_m = hull_turn(rate_body_rad_s, rates, dt_s)
+    theta, w_m = _hull_turn(rate_body_rad_s, rates, dt_s)
     if out_position is not None:
         lever = np.asarray(gripper_in_body_m, np.float64)
         v_m = _step_means(velocity_body_m_s, velocities)
