@@ -5,7 +5,9 @@ Workloads: a two-round cruise decision (2 × 128 candidates, S = 19), a pulse de
 S = 35, the outcome head on the chosen future), and imagine() alone at B = 1 … 1024. Each is run
 ``--warmup`` times, then ``--runs`` times with onnxruntime and torch alternating (their order swapped
 every run); p50/p95/p99/max are over the timed runs (time.perf_counter). The fp32 matmul peak is
-measured first, before any session exists; the predictor's FLOPs are counted from its weight shapes.
+measured first, before any session exists, and again after the last workload; the higher of the two
+is the peak the FLOP rates are a fraction of (this host's speed drifts over a run's minutes, and the
+higher peak gives the lower, safer fraction). The predictor's FLOPs are counted from its weight shapes.
 A printed table and, with ``--json``, a file; times are never judged here, only ``--guard`` (the
 onnxruntime path must not be slower than torch eager for imagine at B = 128, measured in this run).
 """
@@ -251,19 +253,24 @@ def run_benchmark(args: argparse.Namespace) -> dict:
                 if flops[b]:
                     entry["gflop"] = flops[b]["total"] / 1e9
                     entry["gflops"] = flops[b]["total"] / (entry["p50_ms"] * 1e-3) / 1e9
-                    entry["peak_fraction"] = entry["gflops"] / peak["peak"]
             if name == "pulse_decision":
                 entry["candidates"] = int(n_pulse)
             if name == "cruise_decision":
                 entry["candidates"] = 2 * ort_planner.config.cruise.n_candidates
             results[name] = entry
         machine["load_average_1min_end"] = machine_info().get("load_average_1min")
+        peak_end = matmul_peak_gflops(args.threads, reps=3 if args.quick else 5)
+        top = max(peak["peak"], peak_end["peak"])
+        for entry in results.values():
+            if "gflops" in entry:
+                entry["peak_fraction"] = entry["gflops"] / top
         b128 = results["imagine_b128"]
         guard_ok = b128["torch_eager_p50_ms"] is None or b128["p50_ms"] <= b128["torch_eager_p50_ms"]
         return {
             "workloads": results,
-            "matmul_peak_gflops": peak["peak"],
+            "matmul_peak_gflops": top,
             "matmul": peak,
+            "matmul_end": peak_end,
             "imagine_b128_gflops": b128.get("gflops"),
             "imagine_b128_peak_fraction": b128.get("peak_fraction"),
             "imagine_flops": {str(b): f for b, f in flops.items()},
@@ -302,7 +309,9 @@ def table(doc: dict) -> str:
              + f"; token split {doc['token_split']}; {doc['torch_eager']['note']}",
              f"bundle: {doc['bundle']['source']}; {doc['runs']} runs after {doc['warmup']} warm-up, interleaved"
              f"{' in blocks of ' + str(doc['block']) if doc.get('block', 1) > 1 else ''}, {doc['gap_ms']} ms apart",
-             f"fp32 matmul peak {doc['matmul_peak_gflops']:.0f} GFLOP/s (numpy {doc['matmul']['numpy']:.0f}"
+             f"fp32 matmul peak {doc['matmul_peak_gflops']:.0f} GFLOP/s"
+             + (f" (first {doc['matmul']['peak']:.0f}, last {doc['matmul_end']['peak']:.0f})" if "matmul_end" in doc else "")
+             + f" (numpy {doc['matmul']['numpy']:.0f}"
              + (f", torch {doc['matmul']['torch']:.0f}" if "torch" in doc["matmul"] else "")
              + f", {doc['matmul']['size']}^3); imagine B=128: {_f(doc['imagine_b128_gflops'], '{:.0f}')} GFLOP/s = "
              f"{_f(doc['imagine_b128_peak_fraction'] and 100 * doc['imagine_b128_peak_fraction'], '{:.0f}')} % of peak",

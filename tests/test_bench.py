@@ -60,6 +60,10 @@ def test_bench_json_records_peak_flops_machine_providers_and_threads(bench):
     doc, _ = bench
     assert _finite_positive(doc["matmul_peak_gflops"]) and _finite_positive(doc["imagine_b128_gflops"])
     assert 0 < doc["imagine_b128_peak_fraction"] < 10
+    # the higher of the peaks measured before and after the workloads
+    assert doc["matmul_peak_gflops"] == max(doc["matmul"]["peak"], doc["matmul_end"]["peak"])
+    b128 = doc["workloads"]["imagine_b128"]
+    assert b128["peak_fraction"] == pytest.approx(b128["gflops"] / doc["matmul_peak_gflops"])
     assert doc["providers"] == ["CPUExecutionProvider"]
     assert doc["threads"]["intra_op"] >= 1 and doc["threads"]["global_pool"]
     assert {"cpu", "onnxruntime", "numpy", "torch", "python"} <= set(doc["machine"])
