@@ -309,11 +309,10 @@ def table(doc: dict) -> str:
              + f"; token split {doc['token_split']}; {doc['torch_eager']['note']}",
              f"bundle: {doc['bundle']['source']}; {doc['runs']} runs after {doc['warmup']} warm-up, interleaved"
              f"{' in blocks of ' + str(doc['block']) if doc.get('block', 1) > 1 else ''}, {doc['gap_ms']} ms apart",
-             f"fp32 matmul peak {doc['matmul_peak_gflops']:.0f} GFLOP/s"
-             + (f" (first {doc['matmul']['peak']:.0f}, last {doc['matmul_end']['peak']:.0f})" if "matmul_end" in doc else "")
-             + f" (numpy {doc['matmul']['numpy']:.0f}"
-             + (f", torch {doc['matmul']['torch']:.0f}" if "torch" in doc["matmul"] else "")
-             + f", {doc['matmul']['size']}^3); imagine B=128: {_f(doc['imagine_b128_gflops'], '{:.0f}')} GFLOP/s = "
+             f"fp32 matmul peak {doc['matmul_peak_gflops']:.0f} GFLOP/s ({doc['matmul']['size']}^3; "
+             + "; ".join(f"{when} numpy {m['numpy']:.0f}" + (f", torch {m['torch']:.0f}" if "torch" in m else "")
+                         for when, m in (("before", doc["matmul"]), ("after", doc.get("matmul_end"))) if m)
+             + f"); imagine B=128: {_f(doc['imagine_b128_gflops'], '{:.0f}')} GFLOP/s = "
              f"{_f(doc['imagine_b128_peak_fraction'] and 100 * doc['imagine_b128_peak_fraction'], '{:.0f}')} % of peak",
              "",
              f"{'workload':<17}{'p50':>8}{'p95':>8}{'p99':>8}{'max':>8}{'cpu p50':>9}{'torch p50':>11}"
