@@ -13,6 +13,7 @@ import threading
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,6 +22,9 @@ from .graph_split import split_at_history
 from .layout import COMMAND_DIM, FULL, HISTORY, VEHICLE, H, K
 from .sessions import ManagedSession, SessionConfig, create_session
 from .trust import TrustConfig
+
+if TYPE_CHECKING:  # the planner imports nothing of this module; Networks.planner imports it when called
+    from .planner import Planner, PlannerConfig
 
 ESTIMATOR_HISTORY_DIM = VEHICLE.dim + COMMAND_DIM  # 32: vehicle state + command, velocity masked inside
 #: Predictor batch shards by default: two cores where there are two (README "Latency").
@@ -285,8 +289,8 @@ class OnnxOutcome:
 class Networks:
     """The bundle's networks as the planner uses them, sessions made and warmed up.
 
-    trust: the trust statistic the bundle was calibrated for (:func:`trust_from_manifest`); give it
-    to the planner (``PlannerConfig(trust=...)``)."""
+    trust: the trust statistic the bundle was calibrated for (:func:`trust_from_manifest`); ``planner``
+    hands it to the planner."""
 
     vehicle: OnnxPredictor
     full: OnnxPredictor
@@ -294,6 +298,14 @@ class Networks:
     outcome: OnnxOutcome
     library: np.ndarray
     trust: TrustConfig
+
+    def planner(self, config: PlannerConfig | None = None) -> Planner:
+        """Algorithm 1 over these networks, with ``config`` (default PlannerConfig()) but the bundle's
+        own trust statistic: its velocity scale, and κ, η where export calibrated them."""
+        from .planner import Planner, PlannerConfig
+
+        cfg = replace(config or PlannerConfig(), trust=self.trust)
+        return Planner(self.vehicle, self.full, self.library, self.estimator, self.outcome, cfg)
 
 
 def trust_from_manifest(manifest: dict) -> TrustConfig:

@@ -221,8 +221,7 @@ def _planner(bundle: str | os.PathLike, v_max_m_s: float, shards: int | None = N
 
     nets = networks_from_bundle(load_bundle(bundle), shards=DEFAULT_SHARDS if shards is None else shards)
     base = PlannerConfig()
-    cfg = replace(base, score=replace(base.score, v_max_m_s=v_max_m_s), trust=nets.trust)
-    return Planner(nets.vehicle, nets.full, nets.library, nets.estimator, nets.outcome, cfg)
+    return nets.planner(replace(base, score=replace(base.score, v_max_m_s=v_max_m_s)))
 
 
 def build_source(bundle: str | os.PathLike, waypoints, v_max_m_s: float = 0.25,

@@ -23,7 +23,7 @@ from aquawam_edge import layout
 from aquawam_edge.bundle import load_bundle
 from aquawam_edge.feed import ProgramFeed
 from aquawam_edge.imagination import networks_from_bundle
-from aquawam_edge.planner import Planner, PlannerConfig
+from aquawam_edge.planner import PlannerConfig
 from aquawam_edge.run_cli import pad_to_full
 from sim.tasks.geometry import rpy_from_quat
 from sim.tasks.program import ProgramStep
@@ -54,10 +54,9 @@ class RuntimePolicy:
     def reset(self, spec: TrialSpec, env) -> None:
         nets = _networks(self.bundle)
         first = spec.subgoals[0]
-        # the bundle's own trust statistic (its velocity scale, and κ, η where export calibrated them)
-        cfg = replace(self.base_config, score=replace(self.base_config.score, v_max_m_s=first.rule.v_max_m_s),
-                      trust=nets.trust)
-        self.planner = Planner(nets.vehicle, nets.full, nets.library, nets.estimator, nets.outcome, cfg)
+        # Networks.planner: with the bundle's own trust statistic
+        self.planner = nets.planner(replace(self.base_config,
+                                            score=replace(self.base_config.score, v_max_m_s=first.rule.v_max_m_s)))
         self.feed = ProgramFeed(self.planner, has_object=env.layout.has_arm)
 
     @property

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from aquawam_edge.layout import COMMAND_HIGH, COMMAND_LOW, FULL, H, K
-from aquawam_edge.planner import Planner, PlannerConfig
+from aquawam_edge.planner import PlannerConfig
 from aquawam_edge.sessions import SessionConfig
 from fakes.runtime_fakes import ToyWorld, rest_state
 
@@ -37,8 +37,9 @@ def test_planner_runs_on_the_bundle_networks(bundle_dir):
     nets = networks_from_bundle(load_bundle(bundle_dir), SessionConfig(providers=("CPUExecutionProvider",),
                                                                             global_thread_pool=False))
     assert nets.vehicle.session.ready and nets.full.session.ready and len(nets.trust.velocity_scale_m_s) == 3
-    p = Planner(nets.vehicle, nets.full, nets.library, nets.estimator, nets.outcome,
-                PlannerConfig(trust=nets.trust))
+    p = nets.planner(PlannerConfig(reach_radius_m=0.12))
+    assert p.config.trust == nets.trust and p.config.reach_radius_m == 0.12  # the bundle's trust, the rest kept
+    assert p.vehicle is nets.vehicle and p.full is nets.full and p.estimator is nets.estimator
     s = rest_state()
     s[FULL.object_pos] = (0.05, 0.02, 0.03)
     w = ToyWorld(s)
