@@ -74,8 +74,10 @@ def run(rev: str, pairs: int, bench_args: list[str]) -> dict:
     base_rev = base_rev.stdout.strip()
     with tempfile.TemporaryDirectory(prefix="aquawam-ab-") as tmp:
         tree = Path(tmp) / "base"
-        subprocess.run(["git", "worktree", "add", "--detach", str(tree), base_rev], cwd=ROOT, check=True,
-                       capture_output=True)
+        added = subprocess.run(["git", "worktree", "add", "--detach", str(tree), base_rev], cwd=ROOT,
+                               capture_output=True, text=True)
+        if added.returncode != 0:
+            raise SystemExit(f"benchmarks.latency_ab: cannot check {base_rev} out: {added.stderr.strip()}")
         try:
             runs: dict[str, list] = {"base": [None] * pairs, "head": [None] * pairs}
             for k, (i, which) in enumerate(order(pairs)):
