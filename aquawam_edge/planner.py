@@ -125,7 +125,8 @@ class Observation:
 class Decision:
     """future (H, S): the chosen candidate's ŝ*; commands (K, 13): a*_{t:t+K}; plan (H, 13): the whole
     chosen sequence; mode "cruise", "pulse" or "rejected"; alpha: trust α_t (1 with the DVL);
-    p_hold: the outcome head's highest p over the executed steps (NaN if not asked); reason: why a
+    p_hold: the outcome head's highest p over the executed steps (NaN if not asked: the
+    gripper rule asks it only when an executed step is in the closure window, at rest and aligned); reason: why a
     plan was rejected; started_s: time.monotonic at the start (for budgets.PlanPublisher);
     adjusted: "trust" or "attitude" when the trust bound or the attitude guard changed the chosen
     commands after imagination (the future is then the unadjusted candidate's)."""
@@ -428,7 +429,11 @@ class Planner:
 
     def _gripper(self, command: np.ndarray, level: np.ndarray, yaw_cmd: float = 0.0,
                  yaw_err: float | None = None) -> None:
-        """Close when p(hold | ŝ*_{t+k}) ≥ 0.7 for an executed step k; a closed gripper stays closed."""
+        """Close when p(hold | ŝ*_{t+k}) ≥ 0.7 for an executed step k; a closed gripper stays closed.
+
+        The outcome head is asked only when some executed step passes the cheap geometric checks
+        (window, rest, alignment): most pulse decisions are still closing in and need no network
+        call. It is then asked on all K steps, so its numbers do not depend on which passed."""
         g = JOINT_TARGETS.start
         self._p_last, self._close_last = float("nan"), False
         if command[g] >= 0.5 * GRIPPER_CLOSED_M:
@@ -436,22 +441,25 @@ class Planner:
             return
         if self.outcome is None:
             return
-        p = np.asarray(self.outcome.p_hold(self._future[:K]), np.float64)
-        if p.shape != (K,) or not np.isfinite(p).all():
-            return
-        self._p_last = float(p.max())
         # App. B: AquaWAM and the hand-tuned law share one closure window; the outcome head decides
         # within it (object offset in the gripper frame, aligned with the heading frame at the ready pose).
-        off = self._future[:K, FULL.object_pos].astype(np.float64)
         wx, wy, wd = self.config.close_window_m
         m = self.config.close_margin
         now = self._state[FULL.object_pos].astype(np.float64)
         if not (abs(now[0]) < wx and abs(now[1]) < wy and np.linalg.norm(now) < wd):
             return
+        if yaw_err is not None and not abs(yaw_err) < self.config.close_yaw_rad:
+            return
+        off = self._future[:K, FULL.object_pos].astype(np.float64)
         inside = (np.abs(off[:, 0]) < m * wx) & (np.abs(off[:, 1]) < m * wy) & (np.linalg.norm(off, axis=1) < wd)
         rest = np.linalg.norm(self._future[:K, FULL.velocity], axis=1) < self.config.close_rest_m_s
-        aligned = yaw_err is None or abs(yaw_err) < self.config.close_yaw_rad
-        hit = np.flatnonzero((p >= self.config.grasp_p) & inside & rest & aligned)
+        if not (inside & rest).any():
+            return
+        p = np.asarray(self.outcome.p_hold(self._future[:K]), np.float64)
+        if p.shape != (K,) or not np.isfinite(p).all():
+            return
+        self._p_last = float(p.max())
+        hit = np.flatnonzero((p >= self.config.grasp_p) & inside & rest)
         if hit.size:
             k = hit[0]
             self._plan[k:, g] = GRIPPER_CLOSED_M

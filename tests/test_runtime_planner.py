@@ -94,6 +94,27 @@ def test_the_gripper_closes_on_the_outcome_head_and_stays_closed():
     assert w.history()[-1, 35 + JOINT_TARGETS.start] == pytest.approx(GRIPPER_CLOSED_M)
 
 
+class _CountingOutcome(FakeOutcome):
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def p_hold(self, states: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        return super().p_hold(states)
+
+
+def test_the_outcome_head_is_asked_only_when_a_step_can_close():
+    far = _make(_object_world((0.06, 0.04, 0.03)))[0]
+    far.outcome = _CountingOutcome()
+    w = _object_world((0.06, 0.04, 0.03))
+    d = far.decide(w.observe(object_visible=True))
+    assert d.mode == "pulse" and far.outcome.calls == 0 and np.isnan(d.p_hold) and not d.close_gripper
+    near, w = _make(_object_world((0.0, 0.0, 0.012)))
+    near.outcome = _CountingOutcome()
+    d = near.decide(w.observe(object_visible=True))
+    assert near.outcome.calls == 1 and d.p_hold == pytest.approx(0.9) and d.close_gripper
+
+
 def test_after_a_grasp_the_planner_cruises_and_forgets_the_object_on_request():
     p, w = _make(_object_world((0.03, 0.0, 0.02)))
     assert p.decide(w.observe(object_visible=True)).mode == "pulse"
