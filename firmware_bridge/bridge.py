@@ -34,7 +34,8 @@ from typing import Any, Callable, Protocol
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from aquawam_edge.layout import COMMAND_DIM, HISTORY, JOINT_TARGETS, K, THRUSTERS, VEHICLE, neutral_command
+from aquawam_edge.layout import (COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, HISTORY, JOINT_TARGETS, K, THRUSTERS,
+                                 VEHICLE, neutral_command)
 from firmware_bridge import arm_wire
 from firmware_bridge import telemetry as T
 from firmware_bridge.commands import CommandConfig, CommandEncoder, CommandMode, thruster_passthrough_params
@@ -254,7 +255,7 @@ class Bridge:
         self._degraded = False
         self.late_plans = 0  #: answers that missed decision_wait_s (dropped, never published)
         self.busy_skips = 0  #: decision ticks where the source was still busy
-        self.bad_plans = 0  #: plans of the wrong shape
+        self.bad_plans = 0  #: plans refused: not a Plan, wrong shape, non-finite or out-of-range commands
         self.replans = 0  #: decisions asked out of schedule by the source's observe_tick
         self.observe_errors = 0  #: observe_tick calls that raised (the tick went on without them)
         self.received = 0  #: MAVLink messages in (good) + rejected frames, for lock-step sync
@@ -410,20 +411,35 @@ class Bridge:
             return
         if plan is None:
             return
-        c = np.asarray(plan.commands, dtype=np.float32)
-        if c.ndim != 2 or c.shape[1] != COMMAND_DIM or not 1 <= c.shape[0] <= self.config.steps_per_plan:
-            self.bad_plans += 1
+        try:
+            c = np.asarray(plan.commands, dtype=np.float32)
+            fresh, degraded, events = bool(plan.fresh), bool(plan.degraded), tuple(str(e) for e in plan.events)
+        except (AttributeError, TypeError, ValueError):  # not a Plan, ragged or non-numeric commands
+            c = None
+        if c is None or c.ndim != 2 or c.shape[1] != COMMAND_DIM or not 1 <= c.shape[0] <= self.config.steps_per_plan:
+            self._reject_plan()
             return
-        if plan.fresh or self._plan_id == 0:
+        if not (np.isfinite(c).all() and (c >= COMMAND_LOW - 1e-6).all() and (c <= COMMAND_HIGH + 1e-6).all()):
+            self._reject_plan()  # §11 item 8: rejected whole, not one step at a time
+            return
+        if fresh or self._plan_id == 0:
             self._plan_id += 1
         self._plan, self._plan_step, self._exhausted = plan, 0, False
         self._plan_commands = c
-        if plan.degraded != self._degraded:
-            self._degraded = plan.degraded
-            self._text("DEGRADED: missed decision deadlines" if plan.degraded else "recovered from DEGRADED",
-                       mavlink2.MAV_SEVERITY_WARNING if plan.degraded else mavlink2.MAV_SEVERITY_INFO)
-        for e in plan.events:
+        if degraded != self._degraded:
+            self._degraded = degraded
+            self._text("DEGRADED: missed decision deadlines" if degraded else "recovered from DEGRADED",
+                       mavlink2.MAV_SEVERITY_WARNING if degraded else mavlink2.MAV_SEVERITY_INFO)
+        for e in events:
             self._text(e, mavlink2.MAV_SEVERITY_NOTICE)
+
+    def _reject_plan(self) -> None:
+        """A malformed plan: counted, and the plan in force stops with it (neutral thrusters until
+        a newer plan; the failsafe's clock is not refreshed)."""
+        self.bad_plans += 1
+        if self._plan is not None:
+            self.failsafe.reject(self._plan_id)
+        self._plan = None
 
     def _offer_step(self) -> None:
         if self._plan is None or self._exhausted:

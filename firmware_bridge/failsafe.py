@@ -6,6 +6,11 @@ Rules, in order, each time :meth:`CompanionFailsafe.decide` runs (the sender loo
   only a plan with a newer id ends this, so the last non-neutral command is never repeated;
 - a further ``silence_after_s`` (1 s) → send no control at all (SILENT), so the autopilot's own
   pilot-input failsafe acts; the companion's heartbeat continues (≥ 1 Hz, :meth:`heartbeat_due`).
+  Before the first plan (WAITING) the same clock runs from the first tick: a runtime that never
+  answers does not hold an armed vehicle in neutral overrides for ever;
+- a plan with a non-finite or out-of-range step is rejected whole (:meth:`reject`): its thrusters
+  go neutral at once (the joints keep their last accepted targets, so a held object stays held)
+  and none of its steps is taken again; only a plan with a newer id ends this.
 Missed deadlines (item 4) are counted by the runtime; malformed frames (7) by the link's parser;
 signing (9) by the link. Non-finite or out-of-range commands are refused here (item 8).
 """
@@ -20,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from aquawam_edge.layout import COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, neutral_command
+from aquawam_edge.layout import COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, THRUSTERS, neutral_command
 
 
 class FailsafeState(str, enum.Enum):
@@ -71,6 +76,8 @@ class CompanionFailsafe:
         self._command = self._neutral.copy()
         self._plan_id: int | None = None
         self._plan_t = -math.inf
+        self._started_t: float | None = None  # the first tick (decide), WAITING's clock
+        self._refused_id: int | None = None  # the newest plan id rejected whole
         self._armed = False
         self._mode = ""
         self._vehicle_t = -math.inf
@@ -84,7 +91,9 @@ class CompanionFailsafe:
         """Offer the current step's command (13,) of plan ``plan_id``; returns whether it is taken.
 
         A new (larger) id starts a fresh plan; the same id updates the step of a live plan but
-        does not refresh it; an older id, or the id of a plan that went stale, is refused.
+        does not refresh it; an older id, the id of a plan that went stale, or that of a rejected
+        plan is refused. A non-finite or out-of-range step of the live plan or of a newer one
+        rejects that plan whole (:meth:`reject`).
         """
         c = np.asarray(command, dtype=np.float32).reshape(-1)
         ok = c.shape == (COMMAND_DIM,) and bool(np.all(np.isfinite(c)))
@@ -92,13 +101,26 @@ class CompanionFailsafe:
         now = self._clock()
         fresh_id = self._plan_id is None or plan_id > self._plan_id
         same_live = plan_id == self._plan_id and now - self._plan_t < self.config.plan_timeout_s
-        if not ok or not (fresh_id or same_live):
+        refused = self._refused_id is not None and plan_id <= self._refused_id
+        if not ok and (fresh_id or same_live) and not refused:
+            self.reject(plan_id)
+            return False
+        if not ok or refused or not (fresh_id or same_live):
             self.rejected_plans += 1
             return False
         if fresh_id:
             self._plan_id, self._plan_t = plan_id, now
         self._command = c.copy()
         return True
+
+    def reject(self, plan_id: int) -> None:
+        """Plan ``plan_id`` is bad (§11 item 8): neutral thrusters from now, none of its steps again.
+
+        Not a fresh plan: the 1 s clock keeps running from the last plan taken, so a source that
+        sends only bad plans ends in SILENT like one that sends none."""
+        self.rejected_plans += 1
+        self._refused_id = plan_id if self._refused_id is None else max(self._refused_id, plan_id)
+        self._command[THRUSTERS] = self._neutral[THRUSTERS]
 
     def vehicle(self, armed: bool, mode: str) -> None:
         """The vehicle's latest HEARTBEAT (armed flag, mode name)."""
@@ -107,15 +129,17 @@ class CompanionFailsafe:
     # --- outputs --------------------------------------------------------------------------------
     def decide(self) -> Decision:
         now = self._clock()
-        age = now - self._plan_t
+        if self._started_t is None:
+            self._started_t = now
+        age = now - (self._plan_t if self._plan_id is not None else self._started_t)
         vehicle_ok = (
             self._armed and self._mode in self.config.allowed_modes
             and now - self._vehicle_t < self.config.vehicle_timeout_s
         )
-        if self._plan_id is None:
-            state = FailsafeState.WAITING
-        elif age >= self.config.plan_timeout_s + self.config.silence_after_s:
+        if age >= self.config.plan_timeout_s + self.config.silence_after_s:
             state = FailsafeState.SILENT
+        elif self._plan_id is None:
+            state = FailsafeState.WAITING
         elif age >= self.config.plan_timeout_s:
             state = FailsafeState.NEUTRAL
         elif not vehicle_ok:

@@ -143,3 +143,43 @@ def test_config_validation():
         FailsafeConfig(heartbeat_period_s=2.0)
     with pytest.raises(ValueError, match="plan_timeout_s"):
         FailsafeConfig(plan_timeout_s=0)
+
+
+def test_without_any_plan_neutral_then_silent_two_seconds_after_the_first_tick():
+    fs, clock = _make()
+    actions = [_tick(fs, clock).action for _ in range(30)]  # 3 s of a runtime that never answers (2 s: tick 20 or, by float sums, 21)
+    first_silent = actions.index(Action.NOTHING)
+    assert set(actions[:first_silent]) == {Action.NEUTRAL} and fs.state is FailsafeState.SILENT
+    assert 20 <= first_silent <= 21 and set(actions[first_silent:]) == {Action.NOTHING}
+    assert fs.plan(_cmd(), plan_id=1) and _tick(fs, clock).action is Action.SEND  # a plan still ends it
+
+
+def test_a_bad_step_rejects_its_plan_thrusters_neutral_joints_kept_none_of_it_again():
+    fs, clock = _make()
+    good = _cmd(0.4)
+    good[8] = 0.015  # gripper closed on an object
+    assert fs.plan(good, plan_id=1)
+    assert _tick(fs, clock).action is Action.SEND
+    bad = good.copy()
+    bad[2] = np.nan
+    assert not fs.plan(bad, plan_id=1)
+    d = _tick(fs, clock)
+    assert d.action is Action.SEND and not d.command[:8].any() and d.command[8] == pytest.approx(0.015)
+    assert not fs.plan(good, plan_id=1)  # the rest of the rejected plan is refused
+    assert not _tick(fs, clock).command[:8].any()
+    assert not fs.plan(_cmd(2.0), plan_id=2)  # a newer plan that is itself bad: rejected too
+    assert not fs.plan(good, plan_id=2)
+    assert fs.plan(good, plan_id=3) and _tick(fs, clock).command[0] == pytest.approx(0.4)
+    assert fs.rejected_plans == 4
+
+
+def test_a_rejected_plan_does_not_refresh_the_clock():
+    fs, clock = _make()
+    fs.plan(_cmd(), plan_id=1)
+    actions = []
+    for k in range(2, 32):  # 3 s of plans that are all bad
+        bad = _cmd()
+        bad[0] = np.inf
+        fs.plan(bad, plan_id=k)
+        actions.append(_tick(fs, clock).action)
+    assert actions[-1] is Action.NOTHING and fs.state is FailsafeState.SILENT

@@ -115,3 +115,30 @@ def test_failsafe_neutral_keeps_the_gripper_closed():
         assert np.all(sitl.emulator.thruster_outputs() == 0)
     finally:
         sitl.close(), bridge.close()
+
+
+def test_a_plan_with_a_non_finite_step_is_rejected_whole_and_the_thrusters_go_neutral():
+    def script(i):
+        if i == 0:
+            return Plan(np.stack([_command(0.3)] * 5))
+        bad = np.stack([_command(0.3)] * 5)
+        bad[2, THRUSTERS.start] = np.nan  # steps 0–1 are fine, but the plan is bad
+        return Plan(bad)
+
+    sitl, bridge, log = _run(Scripted(script), 1.0)
+    try:
+        assert bridge.bad_plans >= 1
+        assert all(r.command is None or not np.any(r.command[THRUSTERS]) for r in log)
+        assert np.all(sitl.emulator.thruster_outputs() == 0)
+    finally:
+        sitl.close(), bridge.close()
+
+
+def test_a_source_answering_with_something_other_than_a_plan_is_a_bad_plan_not_a_dead_loop():
+    answers = [np.zeros((5, 13)), Plan([[0.0] * 13, [0.0] * 12]), Plan([["x"] * 13] * 5)]
+    sitl, bridge, log = _run(Scripted(lambda i: answers[i % 3]), 1.5)
+    try:
+        assert bridge.bad_plans >= 3 and log
+        assert all(r.command is None or not np.any(r.command[THRUSTERS]) for r in log)
+    finally:
+        sitl.close(), bridge.close()
