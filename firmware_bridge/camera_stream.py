@@ -123,6 +123,9 @@ class CameraReceiver:
                 self.incomplete += 1
             cur = (frame, t, w, h, {}, n)
             self._partial[cam] = cur
+        elif (w, h, n) != (cur[2], cur[3], cur[5]):  # a chunk that disagrees with its frame's first
+            self.malformed += 1
+            return None
         cur[4][chunk] = data[HEADER.size:]
         if len(cur[4]) < n:
             return None

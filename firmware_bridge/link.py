@@ -170,11 +170,15 @@ class Link:
                     return m
 
     def wait_heartbeat(self, timeout_s: float | None = None) -> Any:
-        """Wait for ArduSub's HEARTBEAT from the target system; checks it is a submarine."""
+        """Wait for ArduSub's HEARTBEAT from the target system and component; checks it is a submarine.
+
+        Other components of the vehicle's system (BlueOS's camera manager, a gimbal) send their own
+        heartbeats with their own types: only the autopilot's component is the vehicle."""
         t = self.config.heartbeat_timeout_s if timeout_s is None else timeout_s
 
         def from_vehicle(m: Any) -> bool:
-            return m.get_type() == "HEARTBEAT" and m.get_srcSystem() == self.config.target_system
+            return (m.get_type() == "HEARTBEAT" and m.get_srcSystem() == self.config.target_system
+                    and m.get_srcComponent() == self.config.target_component)
 
         hb = self.wait_for(from_vehicle, t, f"HEARTBEAT from system {self.config.target_system}", announce=True)
         if hb.type != A.MAV_TYPE_SUBMARINE or hb.autopilot != A.MAV_AUTOPILOT_ARDUPILOTMEGA:

@@ -220,6 +220,8 @@ def parse_dvl_line(line: bytes | str, t_s: float) -> DvlVelocityReading | DvlPos
         d = json.loads(line)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"DVL line is not JSON: {exc}") from None
+    except RecursionError:  # nesting deeper than the parser's stack, well within the line limit
+        raise ValueError("DVL line is nested too deeply to be a DVL report") from None
     if not isinstance(d, dict):
         raise ValueError(f"DVL line: expected a JSON object, found {type(d).__name__}")
     kind = d.get("type")
