@@ -114,7 +114,8 @@ def load_observation(obs, bounds: InputBounds, check: InputCheck, state: np.ndar
             and np.abs(obs.attitude_rad).max() <= 2 * np.pi
             and np.abs(obs.goal_velocity_body_m_s).max() <= bounds.velocity_m_s and np.isfinite(obs.dt_s)):
         return False
-    if obs.waypoint_ned_m is not None and not np.isfinite(obs.waypoint_ned_m).all():
+    if obs.waypoint_ned_m is not None and not (np.shape(obs.waypoint_ned_m) == (3,)
+                                               and np.isfinite(obs.waypoint_ned_m).all()):
         return False
     state[:] = st
     if not check.state(state, obs.dvl_valid, obs.object_visible):

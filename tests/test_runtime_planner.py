@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -148,6 +150,14 @@ def test_bad_input_rejects_the_plan_and_emits_neutral(where, value):
         obs.attitude_rad[0] = value
     else:
         obs.goal_velocity_body_m_s[0] = value
+    _assert_neutral(p.decide(obs))
+    assert p.events["rejected_input"] == 1
+
+
+@pytest.mark.parametrize("waypoint", [(1.0, 2.0), (1.0, 2.0, 3.0, 4.0), (1.0,), (np.nan, 0.0, 0.0)])
+def test_a_malformed_waypoint_rejects_the_plan(waypoint):
+    p, w = _make()
+    obs = replace(w.observe((0.2, 0.0, 0.0)), waypoint_ned_m=np.array(waypoint))
     _assert_neutral(p.decide(obs))
     assert p.events["rejected_input"] == 1
 
