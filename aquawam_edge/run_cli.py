@@ -15,6 +15,7 @@ import argparse
 import json
 import math
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -82,12 +83,20 @@ class _PlannerSource:
         self.timings: list = []
         self.modes: dict[str, int] = {}
 
-    def _plan(self, d, commands: np.ndarray):
+    @property
+    def degraded(self) -> bool:
+        """The monitor's DEGRADED state; the bridge reads it also when a plan came too late to be read."""
+        return self.monitor.health is Health.DEGRADED
+
+    def _plan(self, d, commands: np.ndarray, started: float):
+        """``started``: time.perf_counter when the source was called; the deadline counts from there
+        (the decision and this source's own work before and after it)."""
         from firmware_bridge.bridge import Plan
 
         self.timings.append(d.timings)
         self.modes[d.mode] = self.modes.get(d.mode, 0) + 1
-        health = self.monitor.record(d.timings, missed=d.timings.total_ms > 1e3 * self.deadline_s)
+        took_s = time.perf_counter() - started
+        health = self.monitor.record(d.timings, missed=took_s > self.deadline_s)
         events = (f"aquawam: plan rejected ({d.reason})",) if d.mode == "rejected" else ()
         return Plan(np.asarray(commands, np.float32), fresh=d.mode != "rejected",
                     degraded=health is Health.DEGRADED, events=events)
@@ -107,6 +116,7 @@ class RuntimeSource(_PlannerSource):
         self.goal = goal
 
     def __call__(self, inp):
+        started = time.perf_counter()
         st = inp.state
         roll, pitch, yaw = st.attitude_rad
         if not all(math.isfinite(a) for a in (roll, pitch, yaw)):
@@ -116,7 +126,7 @@ class RuntimeSource(_PlannerSource):
                           attitude_rad=np.array([roll, pitch, yaw]), goal_velocity_body_m_s=vg,
                           dvl_valid=bool(st.dvl_valid), goal_changed=changed)
         d = self.planner.decide(obs)
-        return self._plan(d, d.commands)
+        return self._plan(d, d.commands, started)
 
 
 def quat_from_rpy(rpy_rad) -> np.ndarray:
@@ -199,6 +209,7 @@ class ProgramSource(_PlannerSource):
         return TickNote(self.feed.goal_changed(self.step), (self.step, obs, st.last_command.copy()))
 
     def __call__(self, inp):
+        started = time.perf_counter()
         if inp.context is None:
             return None
         step, obs, last = inp.context
@@ -210,7 +221,7 @@ class ProgramSource(_PlannerSource):
             hold[:, layout.JOINT_TARGETS] = last[layout.JOINT_TARGETS]
             return Plan(release(hold, step))
         d = self.feed.decide(step, obs)
-        return self._plan(d, release(d.commands, step))
+        return self._plan(d, release(d.commands, step), started)
 
 
 def _planner(bundle: str | os.PathLike, v_max_m_s: float, shards: int | None = None) -> Planner:

@@ -154,6 +154,10 @@ class DecisionWorker:
             self._cv.notify_all()
             return self._seq
 
+    @property
+    def source(self) -> DecisionSource:
+        return self._source
+
     def wait(self, seq: int, timeout_s: float) -> tuple[bool, Plan | None]:
         """(answered in time, plan) for request ``seq``."""
         with self._cv:
@@ -408,6 +412,11 @@ class Bridge:
         answered, plan = self.worker.wait(seq, self.config.decision_wait_s)
         if not answered:
             self.late_plans += 1
+            # A late plan is dropped unread, so the source's own health is the only news of why:
+            # a runtime whose every plan is late must still say DEGRADED (§11 item 4).
+            health = getattr(self.worker.source, "degraded", None)
+            if isinstance(health, bool):
+                self._set_degraded(health)
             return
         if plan is None:
             return
@@ -426,12 +435,16 @@ class Bridge:
             self._plan_id += 1
         self._plan, self._plan_step, self._exhausted = plan, 0, False
         self._plan_commands = c
+        self._set_degraded(degraded)
+        for e in events:
+            self._text(e, mavlink2.MAV_SEVERITY_NOTICE)
+
+    def _set_degraded(self, degraded: bool) -> None:
+        """The source's DEGRADED state; each change is sent once as STATUSTEXT."""
         if degraded != self._degraded:
             self._degraded = degraded
             self._text("DEGRADED: missed decision deadlines" if degraded else "recovered from DEGRADED",
                        mavlink2.MAV_SEVERITY_WARNING if degraded else mavlink2.MAV_SEVERITY_INFO)
-        for e in events:
-            self._text(e, mavlink2.MAV_SEVERITY_NOTICE)
 
     def _reject_plan(self) -> None:
         """A malformed plan: counted, and the plan in force stops with it (neutral thrusters until

@@ -1,10 +1,16 @@
-"""`aquawam run`: the waypoint goal and the runtime source's state/history padding."""
+"""`aquawam run`: the waypoint goal, the runtime source's state/history padding and its DEGRADED state."""
+
+import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from aquawam_edge import layout
-from aquawam_edge.run_cli import REACH_M, WaypointGoal, pad_to_full
+from aquawam_edge.planner import Planner
+from aquawam_edge.run_cli import REACH_M, RuntimeSource, WaypointGoal, pad_to_full
+from fakes.runtime_fakes import ToyPredictor, play_library
+from firmware_bridge.bridge import Bridge, VehicleState
 
 
 def test_goal_velocity_points_at_the_waypoint_capped_and_advances():
@@ -82,3 +88,42 @@ print("ok")
     res = subprocess.run([sys.executable, "-c", code, str(tmp_path / "b")], cwd=root, capture_output=True,
                          text=True, timeout=300)
     assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr[-3000:]
+
+
+class _Slow(ToyPredictor):
+    """Two cruise rounds of ≥ 60 ms: every plan misses the bridge's 50 ms wait."""
+
+    def imagine(self, state, history, actions):
+        time.sleep(0.03)
+        return super().imagine(state, history, actions)
+
+
+class _TextLink:
+    """The part of a Link the bridge's decision path uses; STATUSTEXTs kept."""
+
+    def __init__(self) -> None:
+        self.config, self.listeners, self.texts = SimpleNamespace(target_system=1), [], []
+
+    def send_statustext(self, text, severity) -> None:
+        self.texts.append(text)
+
+
+def test_a_runtime_whose_every_plan_is_late_still_reports_degraded():
+    source = RuntimeSource(Planner(_Slow(19), ToyPredictor(35), play_library(16)), WaypointGoal([(50.0, 0.0, 5.0)]))
+    link = _TextLink()
+    bridge = Bridge(link, source)
+    st = VehicleState(t_s=0.0, armed=True, mode="MANUAL", vehicle_age_s=0.0, attitude_rad=(0.0, 0.0, 0.0),
+                      angular_rate_rad_s=(0.0, 0.0, 0.0), accel_body_m_s2=(0.0, 0.0, -9.81), depth_m=5.0,
+                      altitude_m=3.0, velocity_body_m_s=(0.1, 0.0, 0.0), dvl_valid=True,
+                      position_ned_m=(0.0, 0.0, 5.0), velocity_ned_m_s=(0.1, 0.0, 0.0))
+    row = np.concatenate([st.vehicle_vector(), st.last_command]).astype(np.float32)
+    bridge.history = lambda: np.tile(row, (16, 1))
+    try:
+        for _ in range(7):  # 3 warm-up decisions, then misses only
+            bridge._decide(st)
+            time.sleep(0.1)  # the late plan lands before the next request
+        bridge._decide(st)
+        assert bridge.late_plans == 8 and source.monitor.misses >= 4 and source.degraded
+        assert [t for t in link.texts if "DEGRADED" in t] == ["AQW DEGRADED: missed decision deadlines"]
+    finally:
+        bridge.worker.close()
