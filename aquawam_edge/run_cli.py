@@ -22,6 +22,7 @@ import numpy as np
 
 from aquawam_edge import layout
 from aquawam_edge.budgets import Health, LatencyMonitor
+from aquawam_edge.errors import AquawamError
 from aquawam_edge.feed import ProgramFeed, goal_key, release
 from aquawam_edge.planner import Observation, Planner, PlannerConfig
 
@@ -256,9 +257,33 @@ def build_program_source(bundle: str | os.PathLike, task: str, trial: int = 0,
 
 def _point(text: str) -> tuple[float, float, float]:
     vals = tuple(float(x) for x in text.split(","))
-    if len(vals) != 3:
-        raise argparse.ArgumentTypeError(f"a waypoint is N,E,D in metres, got {text!r}")
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"a waypoint is N,E,D in metres (three finite numbers), got {text!r}")
     return vals
+
+
+def _positive_float(text: str, allow_inf: bool = False) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        x = math.nan
+    if not (x > 0 and (allow_inf or math.isfinite(x))):
+        raise argparse.ArgumentTypeError(f"a positive {'' if allow_inf else 'finite '}number, got {text!r}")
+    return x
+
+
+def _seconds(text: str) -> float:
+    return _positive_float(text, allow_inf=True)
+
+
+def _trial(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"a trial number (0, 1, …), got {text!r}")
+    return n
 
 
 def _positive_int(text: str) -> int:
@@ -283,9 +308,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     goal.add_argument("--waypoint", type=_point, action="append", help="N,E,D (m); repeat in order")
     goal.add_argument("--task", default=None, help="fly this benchmark task's program (e.g. 'pick red shallow'); "
                       "the vehicle must be the SITL of the same task and trial (`aquawam sitl --task`)")
-    p.add_argument("--trial", type=int, default=0, help="trial of --task")
-    p.add_argument("--v-max", type=float, default=0.25, help="speed cap of the goal velocity (m/s), --waypoint")
-    p.add_argument("--duration", type=float, default=math.inf, help="seconds to fly")
+    p.add_argument("--trial", type=_trial, default=0, help="trial of --task")
+    p.add_argument("--v-max", type=_positive_float, default=0.25, help="speed cap of the goal velocity (m/s), --waypoint")
+    p.add_argument("--duration", type=_seconds, default=math.inf, help="seconds to fly")
     p.add_argument("--arm", action="store_true", help="arm and set MANUAL (otherwise the pilot must)")
     p.add_argument("--signing-key", default=None, help="32-byte MAVLink 2 signing key file")
     p.add_argument("--json", type=Path, default=None, help="write latency and counters here")
@@ -300,21 +325,36 @@ def run(args: argparse.Namespace) -> int:
     from firmware_bridge.link import Link, LinkConfig
     from firmware_bridge.telemetry import DvlClient
 
-    if args.task is not None:
-        source = build_program_source(args.bundle, args.task, args.trial, args.shards)
-        config = BridgeConfig(command=CommandConfig(mode=args.mode or "thrusters"),
-                              telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ)
-    else:
-        source = build_source(args.bundle, args.waypoint, args.v_max, args.shards)
-        config = BridgeConfig(command=CommandConfig(mode=args.mode or "pilot"))
+    from firmware_bridge.errors import BridgeError
+
+    unknown_task: tuple[type[Exception], ...] = ()
+    if args.task is not None:  # the simulator's task table, only when a task is flown
+        from sim.tasks.registry import UnknownTaskError
+
+        unknown_task = (UnknownTaskError,)
+    dvl_at = None if args.dvl == "none" else _host_port(args.dvl)
+    try:  # what an operator can get wrong: the bundle, the task, the key, the vehicle's address
+        if args.task is not None:
+            source = build_program_source(args.bundle, args.task, args.trial, args.shards)
+            config = BridgeConfig(command=CommandConfig(mode=args.mode or "thrusters"),
+                                  telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ)
+        else:
+            source = build_source(args.bundle, args.waypoint, args.v_max, args.shards)
+            config = BridgeConfig(command=CommandConfig(mode=args.mode or "pilot"))
+        dvl = None if dvl_at is None else DvlClient(*dvl_at)
+        bridge = Bridge(Link(LinkConfig(args.connect, signing_key_path=args.signing_key)), source, config, dvl=dvl)
+    except unknown_task as exc:
+        raise SystemExit(f"aquawam run: {exc.args[0] if exc.args else exc}") from None
+    except (AquawamError, BridgeError) as exc:
+        raise SystemExit(f"aquawam run: {exc}") from None
     done = (lambda: source.done) if args.task is not None else (lambda: source.goal.done)
-    dvl = None if args.dvl == "none" else DvlClient(*_host_port(args.dvl))
-    bridge = Bridge(Link(LinkConfig(args.connect, signing_key_path=args.signing_key)), source, config, dvl=dvl)
     try:
         bridge.prepare(arm=args.arm, mode="MANUAL" if args.arm else None)
         bridge.run(args.duration, should_stop=done)
     except KeyboardInterrupt:
         pass
+    except BridgeError as exc:  # no vehicle, a refused mode or arm: the bridge has left it neutral
+        raise SystemExit(f"aquawam run: {exc}") from None
     finally:
         bridge.close()
     report = {"latency": source.latency_ms(), "modes": source.modes, "late_plans": bridge.late_plans,
@@ -337,6 +377,9 @@ def run(args: argparse.Namespace) -> int:
 def _host_port(text: str) -> tuple[str, int]:
     host, _, port = text.rpartition(":")
     try:
-        return host or "127.0.0.1", int(port)
+        n = int(port)
     except ValueError:
-        raise SystemExit(f"--dvl: expected HOST:PORT or 'none', got {text!r}") from None
+        n = 0
+    if not 1 <= n <= 65535:
+        raise SystemExit(f"--dvl: expected HOST:PORT (port 1–65535) or 'none', got {text!r}")
+    return host or "127.0.0.1", n

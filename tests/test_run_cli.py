@@ -127,3 +127,31 @@ def test_a_runtime_whose_every_plan_is_late_still_reports_degraded():
         assert [t for t in link.texts if "DEGRADED" in t] == ["AQW DEGRADED: missed decision deadlines"]
     finally:
         bridge.worker.close()
+
+
+def test_bad_run_arguments_are_refused_by_name():
+    import argparse
+
+    from aquawam_edge.run_cli import add_arguments
+
+    p = argparse.ArgumentParser(exit_on_error=False)
+    add_arguments(p)
+    for bad in (["--waypoint", "nan,0,0"], ["--waypoint", "1,2,3", "--v-max", "0"],
+                ["--waypoint", "1,2,3", "--v-max", "inf"], ["--waypoint", "1,2,3", "--duration", "-1"],
+                ["--task", "pick red shallow", "--trial", "-1"]):
+        with pytest.raises(argparse.ArgumentError):
+            p.parse_args(bad)
+    assert p.parse_args(["--waypoint", "1,2,3", "--duration", "inf"]).duration == float("inf")
+
+
+def test_run_with_a_missing_bundle_or_a_bad_dvl_port_exits_with_a_message_not_a_traceback(tmp_path):
+    import argparse
+
+    from aquawam_edge.run_cli import add_arguments, run
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    with pytest.raises(SystemExit, match=r"(?s)aquawam run: .*manifest.json"):
+        run(p.parse_args(["--waypoint", "1,2,3", "--dvl", "none", "--bundle", str(tmp_path / "none")]))
+    with pytest.raises(SystemExit, match="port 1–65535"):
+        run(p.parse_args(["--waypoint", "1,2,3", "--dvl", "127.0.0.1:70000"]))
