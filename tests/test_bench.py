@@ -91,3 +91,28 @@ def test_measure_interleaves_the_frameworks_in_blocks_swapping_their_order():
     assert "".join(calls) == "abbaab"  # block 1: call by call
     with pytest.raises(ValueError, match="block"):
         measure({"a": lambda: None}, runs=2, warmup=0, block=0)
+
+
+@pytest.mark.parametrize("argv", [["--gap-ms", "-1"], ["--gap-ms", "nan"], ["--block", "0"], ["--batches", "0"],
+                                  ["--runs", "0"], ["--threads", "two"], ["--warmup", "-1"]])
+def test_bench_refuses_bad_arguments_by_name(argv):
+    import argparse
+
+    from benchmarks.latency import add_arguments
+
+    p = argparse.ArgumentParser(exit_on_error=False)
+    add_arguments(p)
+    with pytest.raises(argparse.ArgumentError, match=argv[0]):
+        p.parse_args(argv)
+    assert p.parse_args(["--gap-ms", "0", "--warmup", "0"]).gap_ms == 0.0
+
+
+def test_bench_with_a_bundle_that_does_not_match_is_a_message(tmp_path):
+    import argparse
+
+    from benchmarks.latency import add_arguments, run
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    with pytest.raises(SystemExit, match=r"(?s)aquawam bench: .*manifest.json"):
+        run(p.parse_args(["--bundle", str(tmp_path), "--no-torch", "--quick", "--batches", "1"]))
