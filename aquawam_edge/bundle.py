@@ -20,6 +20,9 @@ from aquawam_edge.protobuf import fields
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 MIN_OPSET = 17  #: oldest ai.onnx opset the export may use (issue 4)
+#: How far a candidate command may lie outside COMMAND_LOW/COMMAND_HIGH (float32 rounding; the
+#: planner's own output check allows the same, validation.InputBounds.command_tol).
+COMMAND_TOL = 1e-3
 #: Roles (and state widths) a bundle must hold for the runtime to plan, estimate and grasp.
 REQUIRED = (("predictor", L.VEHICLE.dim), ("predictor", L.FULL.dim), ("estimator", L.VEHICLE.dim),
             ("outcome", L.FULL.dim), ("candidates", None))
@@ -57,20 +60,29 @@ def contract_metadata(role: str, state_dim: int | None, dtype: str) -> dict[str,
 
 # --- a lean reader of the ONNX ModelProto header (no `onnx` package on the vehicle) ---------------
 
-def _fields(buf: memoryview):
-    """(field number, value) of one protobuf message; length-delimited values as memoryviews."""
-    return ((number, value) for number, _, value, _ in fields(buf))
+_LEN, _VARINT = 2, 0  # protobuf wire types: length-delimited, varint
+
+def _fields(buf: memoryview, message: str, wires: dict[int, int]):
+    """(field number, value) of the fields of one protobuf message that are in ``wires`` (number ->
+    the wire type the schema gives it); length-delimited values as memoryviews. ValueError on any
+    other wire type for those numbers: bytes that do not follow the schema are not an ONNX model."""
+    for number, wire, value, _ in fields(buf):
+        if number in wires:
+            if wire != wires[number]:
+                raise ValueError(f"{message} field {number}: expected wire type {wires[number]}, found {wire}")
+            yield number, value
 
 
 def read_onnx_header(data: bytes) -> tuple[dict[str, int], dict[str, str]]:
-    """(opset per domain, metadata_props) of a serialised ONNX model; '' is ai.onnx."""
+    """(opset per domain, metadata_props) of a serialised ONNX model; '' is ai.onnx. ValueError
+    when ``data`` is not a well-formed ModelProto (truncated, or fields of the wrong type)."""
     opsets, meta = {}, {}
-    for number, value in _fields(memoryview(data)):
+    for number, value in _fields(memoryview(data), "ModelProto", {8: _LEN, 14: _LEN}):
         if number == 8:  # ModelProto.opset_import: OperatorSetIdProto {1: domain, 2: version}
-            sub = dict(_fields(value))
+            sub = dict(_fields(value, "OperatorSetIdProto", {1: _LEN, 2: _VARINT}))
             opsets[bytes(sub.get(1, b"")).decode()] = int(sub.get(2, 0))
         elif number == 14:  # ModelProto.metadata_props: StringStringEntryProto {1: key, 2: value}
-            sub = dict(_fields(value))
+            sub = dict(_fields(value, "StringStringEntryProto", {1: _LEN, 2: _LEN}))
             meta[bytes(sub.get(1, b"")).decode()] = bytes(sub.get(2, b"")).decode()
     return opsets, meta
 
@@ -119,35 +131,58 @@ def sha256_file(path: Path) -> str:
 def _diff_layout(what: str, expected: dict, found) -> list[str]:
     if not isinstance(found, dict) or found.get("dim") != expected["dim"]:
         dim = found.get("dim") if isinstance(found, dict) else found
-        return [f"{what}: expected dim {expected['dim']}, found {dim}"]
+        return [f"{what}: expected dim {expected['dim']}, found {dim!r}"]
+    channels = found.get("channels", [])
+    if not isinstance(channels, list):
+        return [f"{what} channels: expected a list of {len(expected['channels'])}, found {channels!r}"]
     out = []
-    for i, (e, f) in enumerate(zip(expected["channels"], found.get("channels", []))):
+    for i, (e, f) in enumerate(zip(expected["channels"], channels)):
         if e != f:
-            out.append(f"{what} channel {i}: expected {e}, found {f}")
-    if len(found.get("channels", [])) != len(expected["channels"]):
-        out.append(f"{what}: expected {len(expected['channels'])} channels, found {len(found.get('channels', []))}")
+            out.append(f"{what} channel {i}: expected {e}, found {f!r}")
+    if len(channels) != len(expected["channels"]):
+        out.append(f"{what}: expected {len(expected['channels'])} channels, found {len(channels)}")
     for key in set(expected) - {"channels", "dim"}:
         if found.get(key) != expected[key]:
-            out.append(f"{what} {key}: expected {expected[key]}, found {found.get(key)}")
+            out.append(f"{what} {key}: expected {expected[key]}, found {found.get(key)!r}")
     return out
 
 
 def _check_contract(manifest: dict) -> list[str]:
     diffs = []
-    layouts = manifest.get("layouts") or {}
-    diffs += _diff_layout("state layout 'vehicle'", L.VEHICLE.to_dict(), layouts.get("vehicle"))
-    diffs += _diff_layout("state layout 'full'", L.FULL.to_dict(), layouts.get("full"))
+    layouts = manifest.get("layouts")
+    if isinstance(layouts, dict):
+        diffs += _diff_layout("state layout 'vehicle'", L.VEHICLE.to_dict(), layouts.get("vehicle"))
+        diffs += _diff_layout("state layout 'full'", L.FULL.to_dict(), layouts.get("full"))
+    else:
+        diffs.append(f"layouts: expected an object with 'vehicle' and 'full', found {type(layouts).__name__}")
     diffs += _diff_layout("command layout", L.command_layout_dict(), manifest.get("command_layout"))
     for key, expected in (("dt_s", L.DT_S), ("K", L.K), ("H", L.H), ("history", L.HISTORY)):
         if manifest.get(key) != expected:
-            diffs.append(f"{key}: expected {expected}, found {manifest.get(key)}")
+            diffs.append(f"{key}: expected {expected}, found {manifest.get(key)!r}")
+    # What the runtime records with every run (and check-bundle prints): strings, as export writes them.
+    for key, nullable in (("code_revision", False), ("created_utc", False), ("dataset_fingerprint", True)):
+        v = manifest.get(key)
+        if not (isinstance(v, str) and v or nullable and v is None):
+            diffs.append(f"{key}: expected a non-empty string{' or null' if nullable else ''}, found {v!r}")
+    return diffs
+
+
+def _check_entry(name: str, entry: dict) -> list[str]:
+    """Type errors in one ``files`` entry, each naming its field: the checks after it compare and hash them."""
+    diffs = []
+    for key in ("sha256", "role", "dtype"):
+        if not isinstance(entry.get(key), str):
+            diffs.append(f"files[{name!r}] {key}: expected a string, found {entry.get(key)!r}")
+    for key in ("state_dim", "opset"):
+        if entry.get(key) is not None and not _integer(entry.get(key)):
+            diffs.append(f"files[{name!r}] {key}: expected an integer or null, found {entry.get(key)!r}")
     return diffs
 
 
 def _check_onnx(f: BundleFile, data: bytes, open_session: bool) -> list[str]:
     try:
         opsets, meta = read_onnx_header(data)
-    except (ValueError, IndexError) as exc:
+    except ValueError as exc:  # protobuf.fields: truncated or malformed; UnicodeDecodeError is one too
         return [f"{f.name}: not a readable ONNX model ({exc})"]
     opset = opsets.get("", opsets.get("ai.onnx"))
     if f.state_dim not in (None, 0, L.VEHICLE.dim, L.FULL.dim):
@@ -156,7 +191,7 @@ def _check_onnx(f: BundleFile, data: bytes, open_session: bool) -> list[str]:
     if opset is None or opset < MIN_OPSET:
         diffs.append(f"{f.name} opset: expected >= {MIN_OPSET}, found {opset}")
     if opset != f.opset:
-        diffs.append(f"{f.name} opset: manifest says {f.opset}, file has {opset}")
+        diffs.append(f"{f.name} opset: manifest says {f.opset!r}, file has {opset!r}")
     for key, expected in contract_metadata(f.role, f.state_dim, f.dtype).items():
         if meta.get(key) != expected:
             diffs.append(f"{f.name} metadata_props[{key!r}]: expected {expected!r}, found {meta.get(key)!r}")
@@ -204,6 +239,12 @@ def _check_candidates(f: BundleFile) -> tuple[list[str], np.ndarray | None]:
         return [f"{f.name}: expected {want}, found {cand.dtype} {list(cand.shape)}"], None
     if not np.isfinite(cand).all():
         return [f"{f.name}: expected finite commands, found NaN/inf"], None
+    lo, hi = cand.min(axis=(0, 1)), cand.max(axis=(0, 1))
+    out = np.flatnonzero((lo < L.COMMAND_LOW - COMMAND_TOL) | (hi > L.COMMAND_HIGH + COMMAND_TOL))
+    if len(out):
+        return [f"{f.name} {L.COMMAND_CHANNELS[i].name}: expected commands within the command layout's "
+                f"[{L.COMMAND_LOW[i]:.4g}, {L.COMMAND_HIGH[i]:.4g}], found [{lo[i]:.4g}, {hi[i]:.4g}]"
+                for i in out], None
     return [], cand
 
 
@@ -231,6 +272,10 @@ def _number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
 
 
+def _integer(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
 def load_bundle(path: str | Path, *, open_sessions: bool = True, require=REQUIRED) -> Bundle:
     """Verify and describe the bundle at ``path``; raise BundleMismatchError naming each difference.
 
@@ -245,8 +290,11 @@ def load_bundle(path: str | Path, *, open_sessions: bool = True, require=REQUIRE
         manifest = json.loads(mpath.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise BundleMismatchError(root, [f"{MANIFEST}: expected JSON, found a parse error: {exc}"]) from None
-    if manifest.get("format_version") != FORMAT_VERSION:
-        raise BundleMismatchError(root, [f"format_version: expected {FORMAT_VERSION}, found {manifest.get('format_version')}"])
+    if not isinstance(manifest, dict):
+        raise BundleMismatchError(root, [f"{MANIFEST}: expected a JSON object, found {type(manifest).__name__}"])
+    version = manifest.get("format_version")
+    if not (_integer(version) and version == FORMAT_VERSION):
+        raise BundleMismatchError(root, [f"format_version: expected {FORMAT_VERSION}, found {version!r}"])
     missing = [k for k in MANIFEST_KEYS if k not in manifest]
     if missing:
         raise BundleMismatchError(root, [f"{MANIFEST}: expected key {k!r}, found none" for k in missing])
@@ -257,6 +305,10 @@ def load_bundle(path: str | Path, *, open_sessions: bool = True, require=REQUIRE
         raise BundleMismatchError(root, diffs + ["files: expected {name: {sha256, role, state_dim, opset, dtype}}, "
                                                  f"found {type(manifest['files']).__name__} with other entries"])
     for name, entry in sorted(listed.items()):
+        bad = _check_entry(name, entry)
+        if bad:
+            diffs += bad
+            continue
         f = BundleFile(name, root / name, entry.get("sha256", ""), entry.get("role", ""), entry.get("state_dim"),
                        entry.get("opset"), entry.get("dtype", ""))
         files[name] = f
@@ -271,7 +323,7 @@ def load_bundle(path: str | Path, *, open_sessions: bool = True, require=REQUIRE
         if f.role == "candidates":
             d, candidates = _check_candidates(f)
             diffs += d
-        elif name.endswith(".onnx"):
+        else:  # every graph, whatever its file is called: the role, not the name, says what the runtime loads
             diffs += _check_onnx(f, data, open_sessions)
         del data
     have = {(f.role, f.state_dim) for f in files.values() if f.dtype == "float32"}

@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
                           "dataset_fingerprint": m["dataset_fingerprint"], "code_revision": m["code_revision"],
                           "trust": m.get("trust")}, indent=1))
         return 0
-    print(f"bundle {bundle.root}: OK (format {m['format_version']}, code {m['code_revision'][:12]}, "
+    print(f"bundle {bundle.root}: OK (format {m['format_version']}, code {str(m['code_revision'])[:12]}, "
           f"data {str(m['dataset_fingerprint'])[:16]}, created {m['created_utc']})")
     for f in sorted(bundle.files.values(), key=lambda f: f.name):
         print(f"  {f.name:28s} {f.role:17s} S={str(f.state_dim):4s} {f.dtype:8s} opset={f.opset}")
@@ -42,14 +42,27 @@ def run(args: argparse.Namespace) -> int:
 
 
 def trust_line(trust: dict | None) -> str:
-    """The trust statistic's calibration (export.trust_calibration) in one line."""
+    """The trust statistic's calibration (export.trust_calibration) in one line. load_bundle has checked
+    γ, κ, η, σ0; the statistics beside them are only reported, so a missing or odd one prints as '?'."""
     if not trust:
         return "not calibrated: the runtime's default κ, η (export with --data to calibrate)"
     delay = trust.get("detection_delay_s")
     line = f"γ {trust['gamma']:g}, κ {trust['kappa']:.3g}, η {trust['eta']:.3g}, σ0 {trust['sigma0']:g}"
     if "achieved_false_alarm_rate" in trust:
-        line += (f"; false alarms {trust['achieved_false_alarm_rate']:.3f} (stated {trust['false_alarm_rate']:g}) "
-                 f"on {trust['null_windows']} null windows of {trust['window_s']:g} s")
+        line += (f"; false alarms {_fmt(trust['achieved_false_alarm_rate'], '.3f')} "
+                 f"(stated {_fmt(trust.get('false_alarm_rate'), 'g')}) on {_fmt(trust.get('null_windows'), 'd')} "
+                 f"null windows of {_fmt(trust.get('window_s'), 'g')} s")
     if delay is not None:
-        line += f", mean detection delay {delay:.1f} s on {trust['change_windows']} change windows"
+        line += (f", mean detection delay {_fmt(delay, '.1f')} s on {_fmt(trust.get('change_windows'), 'd')} "
+                 "change windows")
     return line
+
+
+def _fmt(value, spec: str) -> str:
+    """``value`` in ``spec`` where it is a number of that kind; '?' where it is missing, its repr otherwise."""
+    if value is None:
+        return "?"
+    try:
+        return format(value, spec) if not isinstance(value, bool) else repr(value)
+    except (TypeError, ValueError):
+        return repr(value)
