@@ -64,8 +64,8 @@ class CruiseConfig:
         if self.n_play < 1:
             raise ValueError(f"no room left for play snippets: {self.n_candidates} candidates, "
                              f"{n_law} law, {self.n_axis} axis moves, 2 repeat/coast")
-        if not 0 < self.n_elite <= self.n_candidates:
-            raise ValueError(f"n_elite must be in (0, {self.n_candidates}], got {self.n_elite}")
+        if not 0 < self.n_elite < self.n_candidates:  # round 2 draws around the best few, not all
+            raise ValueError(f"n_elite must be in (0, {self.n_candidates}), got {self.n_elite}")
         if self.v_ref_m_s <= 0 or self.sigma_offset < 0 or self.sigma_step < 0:
             raise ValueError(f"v_ref_m_s > 0 and sigmas >= 0 needed, got {self.v_ref_m_s}, "
                              f"{self.sigma_offset}, {self.sigma_step}")

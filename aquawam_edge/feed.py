@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from .layout import COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, FULL, GRIPPER_OPEN_M, HISTORY, JOINT_TARGETS, K, neutral_command
+from .layout import (COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, DT_S, FULL, GRIPPER_OPEN_M, HISTORY, JOINT_TARGETS, K,
+                     neutral_command)
 from .planner import Decision, Observation, Planner
 
 #: Sub-goals whose heading the hull must hold (App. C: a node is faced within 0.8 / 0.4 rad, a grasp
@@ -59,6 +60,7 @@ class ProgramFeed:
         self.plan: np.ndarray | None = None  # (K, 13), the in-process loop's
         self.k = 0
         self.decisions: list = []  # DecisionTimings, one per decision
+        self._decided_at: int | None = None  # ``filled`` when the last decision's state was observed
 
     def observe(self, state: np.ndarray, applied_command: np.ndarray | None = None) -> None:
         """Take s_t (35,) float32; pushes the row (s_{t-1}, a_{t-1}). ``applied_command``: a_{t-1} as
@@ -81,7 +83,9 @@ class ProgramFeed:
         """The planner's Observation for ``step`` at the current state; ``copy``: of the state and
         history (for a decision made on another thread while the next steps are observed)."""
         state, history = (self.state.copy(), self.history.copy()) if copy else (self.state, self.history)
+        steps = K if self._decided_at is None else self.filled - self._decided_at  # early on a goal change
         return Observation(
+            dt_s=steps * DT_S,
             state=state, history=history, attitude_rad=attitude_rad,
             goal_velocity_body_m_s=np.asarray(step.goal_velocity_body_m_s, np.float64),
             dvl_valid=bool(dvl_valid),
@@ -94,6 +98,7 @@ class ProgramFeed:
     def decide(self, step: Any, obs: Observation) -> Decision:
         """One decision for ``step``'s goal (remembered: :meth:`goal_changed` compares with it)."""
         self.goal_key = goal_key(step)
+        self._decided_at = self.filled if self._decided_at is None else self._decided_at + round(obs.dt_s / DT_S)
         d = self.planner.decide(obs)
         self.decisions.append(d.timings)
         return d

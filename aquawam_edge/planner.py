@@ -101,7 +101,8 @@ class Observation:
     and altitude NaN allowed when the DVL is lost); history (16, 48): past (state, command) rows, the
     last command is the present one; attitude_rad (3,): roll, pitch, yaw from the IMU;
     goal_velocity_body_m_s (3,): v_g; waypoint_ned_m (3,) or None: when given, v_g points at it from the
-    dead-reckoned pose; dt_s: time since the previous decision; goal_yaw_error_rad: see below."""
+    dead-reckoned pose; dt_s: time since the previous decision (dead reckoning, and how far the
+    last DVL plan has run: a decision made early, on a goal change, is fewer than K steps on); goal_yaw_error_rad: see below."""
 
     state: np.ndarray
     history: np.ndarray
@@ -189,6 +190,8 @@ class Planner:
         t0 = time.perf_counter()
         self.events["decisions"] += 1
         c = self.config
+        dt = float(obs.dt_s) if np.isfinite(obs.dt_s) else K * DT_S
+        self._dvl_age = min(self._dvl_age + max(0, round(dt / DT_S)), H)  # steps into the last DVL plan
         if not self._load(obs):
             return self._reject("rejected_input", "state or history non-finite or out of range", t0, started, 0.0,
                                 not obs.dvl_valid)
@@ -251,9 +254,7 @@ class Planner:
             return self._reject("rejected_output", "non-finite command after selection", t0, started, t_est, blind)
         if not blind or braking:  # a DVL decision, or a brake into the accurate range, is the new reference
             self._dvl_plan[:] = plan
-            self._dvl_age = K
-        else:
-            self._dvl_age += K
+            self._dvl_age = 0
         s = S_FULL if in_reach or (holding and known) else S_VEH
         total = (time.perf_counter() - t0) * 1e3
         return Decision(self._future[:, :s].copy(), plan[:K].copy(), plan.copy(),
@@ -270,8 +271,9 @@ class Planner:
 
     def _blind_estimate(self, obs: Observation, roll: float, pitch: float, yaw: float) -> bool:
         state = self._state
-        if not self._was_blind:
-            self.trust.reset(self._v_dvl)
+        if not self._was_blind:  # Eq. 6's v_0: the last velocity the DVL measured, not the last decision's
+            seen = np.flatnonzero(np.isfinite(self._history[:, FULL.velocity]).all(axis=1))
+            self.trust.reset(self._history[seen[-1], FULL.velocity] if seen.size else self._v_dvl)
         if self.estimator is None:
             return False
         if not np.isfinite(state[FULL.altitude]):  # altitude is a DVL channel too: from the depth change
@@ -305,10 +307,10 @@ class Planner:
     def _object(self, obs: Observation, roll: float, pitch: float, yaw: float) -> bool:
         """Keep the object anchored in the dead-reckoned world frame; re-anchor it when unseen."""
         state = self._state
-        if obs.object_visible:
-            self._object_ned = self.dr.to_world(self._r_bg @ state[FULL.object_pos], roll, pitch, yaw)
+        if obs.object_visible:  # the object in the body frame: the gripper's lever plus its offset
+            self._object_ned = self.dr.to_world(self._r_bg @ state[FULL.object_pos] + self._lever, roll, pitch, yaw)
         elif self._object_ned is not None:
-            state[FULL.object_pos] = self._r_bg.T @ self.dr.reanchor(self._object_ned, roll, pitch, yaw)
+            state[FULL.object_pos] = self._r_bg.T @ (self.dr.reanchor(self._object_ned, roll, pitch, yaw) - self._lever)
             state[FULL.object_rot] = np.where(np.isfinite(state[FULL.object_rot]), state[FULL.object_rot], 0.0)
         else:
             state[FULL.object_pos] = 0.0

@@ -115,6 +115,7 @@ class RuntimeSource(_PlannerSource):
                  deadline_s: float = 0.05) -> None:
         super().__init__(planner, monitor, deadline_s)
         self.goal = goal
+        self._last_t: float | None = None  # the bridge clock at the last decision's state
 
     def __call__(self, inp):
         started = time.perf_counter()
@@ -123,9 +124,11 @@ class RuntimeSource(_PlannerSource):
         if not all(math.isfinite(a) for a in (roll, pitch, yaw)):
             return None  # no attitude: no plan, the bridge's failsafe acts
         vg, changed = self.goal.update(st.position_ned_m, yaw)
+        dt = st.t_s - self._last_t if self._last_t is not None else layout.K * layout.DT_S
+        self._last_t = st.t_s
         obs = Observation(state=pad_to_full(st.vehicle_vector()[None])[0], history=pad_to_full(inp.history),
                           attitude_rad=np.array([roll, pitch, yaw]), goal_velocity_body_m_s=vg,
-                          dvl_valid=bool(st.dvl_valid), goal_changed=changed)
+                          dvl_valid=bool(st.dvl_valid), goal_changed=changed, dt_s=dt)
         d = self.planner.decide(obs)
         return self._plan(d, d.commands, started)
 

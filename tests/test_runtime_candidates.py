@@ -121,3 +121,9 @@ def test_pulse_hold_keeps_only_the_levelling_thrust():
 def test_pulse_config_refuses_a_duration_without_a_final_coast():
     with pytest.raises(ValueError, match="coast"):
         PulseConfig(durations_s=(0.1, 0.5))
+
+
+@pytest.mark.parametrize("n_elite", [0, 128, 129])
+def test_round_two_needs_fewer_elites_than_candidates(n_elite):
+    with pytest.raises(ValueError, match="n_elite"):
+        CruiseConfig(n_elite=n_elite)

@@ -289,3 +289,67 @@ def test_a_confident_outcome_head_cannot_close_outside_the_shared_window():
                 config=PlannerConfig(reach_radius_m=0.2))
     d = p.decide(w.observe(object_visible=True))
     assert d.mode == "pulse" and not d.close_gripper and p.events["grasp_closures"] == 0
+
+
+def test_an_unseen_object_is_reanchored_about_the_hull_not_the_gripper():
+    """The hull turns in place (yaw 0 → 0.1 rad) with the object out of sight: the object stays where it
+    was in the world, so in the gripper frame it moves as the gripper swings about the body origin."""
+    from aquawam_edge.deadreckon import rotation_world_from_body
+
+    p, w = _make(_object_world((0.06, 0.0, 0.03)), outcome=False)
+    p.decide(w.observe(object_visible=True))
+    obs = replace(w.observe(object_visible=False, dt_s=0.0), attitude_rad=np.array([0.0, 0.0, 0.1]))
+    obs.state[FULL.object_pos.start:FULL.object_rot.stop] = np.nan
+    p.decide(obs)
+    lever, r_bg = p._lever, p._r_bg
+    world = r_bg @ np.array([0.06, 0.0, 0.03]) + lever  # dead-reckoned origin at the body, yaw 0
+    expected = r_bg.T @ (rotation_world_from_body(0.0, 0.0, 0.1).T @ world - lever)
+    np.testing.assert_allclose(p._state[FULL.object_pos], expected, atol=1e-6)
+
+
+def test_the_trust_statistic_starts_from_the_last_velocity_the_dvl_measured():
+    p, w = _make()
+    p.decide(w.observe((0.0, 0.0, 0.0)))  # the DVL decision: v = 0
+    obs = w.observe((0.0, 0.0, 0.0), dvl_valid=False)
+    obs.history[-3:, FULL.velocity] = np.nan  # lock lost three steps ago
+    obs.history[-4, FULL.velocity] = (0.12, 0.0, 0.0)  # what the DVL read last
+    obs.state[FULL.velocity] = np.nan
+    p.decide(obs)
+    np.testing.assert_allclose(p.trust.v0, (0.12, 0.0, 0.0), atol=1e-6)
+
+
+def test_an_early_decision_advances_the_last_dvl_plan_by_the_steps_that_passed():
+    p, w = _make()
+    p.decide(w.observe((0.2, 0.0, 0.0)))
+    assert p._dvl_age == 0
+    obs = w.observe((0.2, 0.0, 0.0), dvl_valid=False, dt_s=2 * 0.1)  # a goal change two steps on
+    obs.state[FULL.velocity] = np.nan
+    p.decide(obs)
+    assert p._dvl_age == 2
+    obs = w.observe((0.2, 0.0, 0.0), dvl_valid=False)  # then a whole period
+    obs.state[FULL.velocity] = np.nan
+    p.decide(obs)
+    assert p._dvl_age == 2 + K
+
+
+def test_the_feed_gives_each_decision_the_time_since_the_last_one():
+    from types import SimpleNamespace
+
+    from aquawam_edge.feed import ProgramFeed
+
+    p, w = _make()
+    feed = ProgramFeed(p, has_object=False)
+
+    def step(index):
+        return SimpleNamespace(index=index, lift=False, release=False, kind="goto", advanced=False,
+                               goal_velocity_body_m_s=(0.1, 0.0, 0.0), goal_yaw_rad=None, yaw_error_rad=0.0)
+
+    dts = []
+    for t in range(12):  # the sub-goal advances at step 7: a decision two steps into a plan
+        feed.observe(w.state.copy())
+        if feed.plan is None or feed.k >= K or feed.goal_changed(step(int(t >= 7))):
+            obs = feed.observation(step(int(t >= 7)), np.zeros(3), True)
+            dts.append(round(obs.dt_s, 6))
+            feed.plan, feed.k = feed.decide(step(int(t >= 7)), obs).commands, 0
+        feed.k += 1
+    assert dts == [0.5, 0.5, 0.2]
