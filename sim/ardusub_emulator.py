@@ -23,6 +23,7 @@ from aquawam_edge.layout import READY_POSE
 from aquawam_edge.mixer import mix, output_to_pwm
 from firmware_bridge import ardusub as A
 from firmware_bridge import arm_wire
+from sim.schedule import next_due
 
 Message = mavlink2.MAVLink_message
 
@@ -209,6 +210,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 5.0,
 }
 _DUE_TOLERANCE_S = 1e-6
+_MAX_MSG_ID = 0xFFFFFF  #: MAVLink 2 message ids are 24 bits
 #: Streams this SITL adds for the arm (firmware_bridge.arm_wire), off until SET_MESSAGE_INTERVAL.
 ARM_STREAMS = frozenset({arm_wire.JOINT_STREAM_ID, arm_wire.OBJECT_STREAM_ID})
 
@@ -409,6 +411,14 @@ class ArduSubEmulator:
         return [self._param_value_msg(name)]
 
     # --- commands -----------------------------------------------------------------------------
+    @staticmethod
+    def _whole(value: float, lo: int, hi: int) -> int | None:
+        """A float command parameter as the integer it carries (truncated, as ArduPilot's casts
+        are), or None when it is NaN, infinite or outside the field's [lo, hi]: the command is
+        then DENIED instead of ``int()`` raising out of the server loop."""
+        v = float(value)
+        return int(v) if math.isfinite(v) and lo <= v <= hi else None
+
     def _command(self, msg: Message) -> int:
         c = msg.command
         if c == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -419,21 +429,26 @@ class ArduSubEmulator:
                 return mavlink2.MAV_RESULT_ACCEPTED
             return mavlink2.MAV_RESULT_DENIED
         if c == mavlink2.MAV_CMD_DO_SET_MODE:
-            ok = int(msg.param1) & A.MODE_FLAG_CUSTOM_MODE_ENABLED and self._set_mode(int(msg.param2))
+            base, custom = self._whole(msg.param1, 0, 0xFF), self._whole(msg.param2, 0, 0xFFFFFFFF)
+            if base is None or custom is None:
+                return mavlink2.MAV_RESULT_DENIED
+            ok = base & A.MODE_FLAG_CUSTOM_MODE_ENABLED and self._set_mode(custom)
             return mavlink2.MAV_RESULT_ACCEPTED if ok else mavlink2.MAV_RESULT_FAILED
         if c == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_interval(int(msg.param1), float(msg.param2))
+            msg_id = self._whole(msg.param1, 0, _MAX_MSG_ID)
+            return mavlink2.MAV_RESULT_DENIED if msg_id is None else self._set_interval(msg_id, float(msg.param2))
         if c == mavlink2.MAV_CMD_REQUEST_MESSAGE:
-            ms = self._stream_messages(int(msg.param1))
+            msg_id = self._whole(msg.param1, 0, _MAX_MSG_ID)
+            ms = [] if msg_id is None else self._stream_messages(msg_id)
             if not ms:
                 return mavlink2.MAV_RESULT_DENIED
             self._outbox.extend(ms)
             return mavlink2.MAV_RESULT_ACCEPTED
         if c == mavlink2.MAV_CMD_DO_SET_SERVO:
-            n, pwm = int(msg.param1), int(msg.param2)
-            if not 1 <= n <= A.N_SERVO_OUTPUTS or int(self.param(f"SERVO{n}_FUNCTION")) != 0:
+            n, pwm = self._whole(msg.param1, 1, A.N_SERVO_OUTPUTS), self._whole(msg.param2, 0, 0xFFFF)
+            if n is None or pwm is None or int(self.param(f"SERVO{n}_FUNCTION")) != 0:
                 return mavlink2.MAV_RESULT_DENIED  # only outputs with no function take DO_SET_SERVO
-            self._aux_pwm[n - 1] = min(max(pwm, 0), 2200)
+            self._aux_pwm[n - 1] = min(pwm, 2200)
             return mavlink2.MAV_RESULT_ACCEPTED
         return mavlink2.MAV_RESULT_UNSUPPORTED
 
@@ -462,6 +477,8 @@ class ArduSubEmulator:
     def _set_interval(self, msg_id: int, interval_us: float) -> int:
         if msg_id not in DEFAULT_RATES_HZ and msg_id not in ARM_STREAMS:
             return mavlink2.MAV_RESULT_DENIED  # heartbeat stays at 1 Hz; unknown ids have no stream
+        if not math.isfinite(interval_us):  # a NaN interval would never come due: a silent stream
+            return mavlink2.MAV_RESULT_DENIED
         if interval_us == 0:
             if msg_id in ARM_STREAMS:  # default: off
                 self._intervals_s.pop(msg_id, None)
@@ -487,12 +504,12 @@ class ArduSubEmulator:
         out, self._outbox = self._outbox, []
         if now >= self._next_heartbeat_s:
             out.insert(0, self.heartbeat())
-            self._next_heartbeat_s = max(self._next_heartbeat_s + self.config.heartbeat_period_s, now)
+            self._next_heartbeat_s = next_due(self._next_heartbeat_s, self.config.heartbeat_period_s, now)
         for msg_id, interval in self._intervals_s.items():
             # the tolerance keeps a lock-step clock's whole ticks on schedule (0.1 + 0.1 + 0.1 > 0.3)
             if now >= self._due_s.get(msg_id, now) - _DUE_TOLERANCE_S:
                 out.extend(self._stream_messages(msg_id))
-                self._due_s[msg_id] = max(self._due_s.get(msg_id, now) + interval, now)
+                self._due_s[msg_id] = next_due(self._due_s.get(msg_id, now), interval, now)
         return out
 
     def _check_gcs(self, now: float) -> None:

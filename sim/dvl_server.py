@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 
 from firmware_bridge.ardusub import DVL_TCP_PORT
+from sim.schedule import next_due
 
 BEAM_TILT_RAD = math.radians(22.5)  #: A50 transducers point 22.5° off the vertical
 BEAM_AZIMUTHS_RAD = tuple(math.radians(a) for a in (45.0, 135.0, 225.0, 315.0))
@@ -151,9 +152,15 @@ class DvlServer:
         if self._sock is not None:
             return
         sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        # TCP: lets a restart rebind while old connections sit in TIME_WAIT; a live listener
+        # still holds the port (EADDRINUSE), unlike SO_REUSEADDR on UDP
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        sock.bind(self._bind)
-        sock.listen(4)
+        try:
+            sock.bind(self._bind)
+            sock.listen(4)
+        except BaseException:
+            sock.close()
+            raise
         sock.setblocking(False)
         self._sock, self._bind = sock, sock.getsockname()
 
@@ -216,11 +223,11 @@ class DvlServer:
             dt_ms = 0.0 if self._last_v is None else (now - self._last_v) * 1000.0
             if self._clients:
                 n += self.broadcast(encode_report(velocity_report(self._velocity(), dt_ms, int(now * 1e6)))) > 0
-            self._last_v, self._next_v = now, max(self._next_v + self._v_period, now)
+            self._last_v, self._next_v = now, next_due(self._next_v, self._v_period, now)
         if self._position is not None and now >= self._next_p - _DUE_TOLERANCE_S:
             if self._clients:
                 n += self.broadcast(encode_report(position_report(self._position()))) > 0
-            self._next_p = max(self._next_p + self._p_period, now)
+            self._next_p = next_due(self._next_p, self._p_period, now)
         return n
 
     def close(self) -> None:

@@ -6,6 +6,8 @@ signing, bad-frame accounting and the sockets, so the emulator is testable witho
 
 from __future__ import annotations
 
+import ipaddress
+import logging
 import select
 import socket
 from dataclasses import dataclass, field
@@ -18,6 +20,8 @@ from firmware_bridge.signing import signing_timestamp_now
 
 MAX_DATAGRAMS_PER_POLL = 256  #: bound on work per poll, so a flood cannot starve the heartbeat
 MAX_CLIENTS = 8  #: UDP peers remembered per endpoint (most recent first)
+
+log = logging.getLogger("aquawam.sitl")
 
 
 CodecStats = FrameStats  #: the SITL side counts what the companion side counts
@@ -74,13 +78,46 @@ class MavlinkCodec:
         return self._parser.feed(data)
 
 
+def resolve_ipv4(addr: tuple[str, int]) -> tuple[str, int]:
+    """``(host, port)`` with the host as a numeric IPv4 address (``localhost`` → ``127.0.0.1``).
+
+    Replies arrive from the numeric address, so an unresolved peer would not match them and the
+    sender would be added as a second client, getting every message twice. Raises
+    ``socket.gaierror`` (an ``OSError``) for a name that does not resolve.
+    """
+    host, port = addr
+    return socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4][:2]
+
+
+def is_loopback(host: str) -> bool:
+    """True for a loopback address (127.0.0.0/8) or a name of one (``localhost``)."""
+    try:
+        return ipaddress.ip_address(socket.gethostbyname(host)).is_loopback
+    except (OSError, ValueError):  # a name that does not resolve is no loopback to keep
+        return False
+
+
+def local_host_for(peer_host: str, host: str = "127.0.0.1") -> str:
+    """The address to bind a socket that sends to ``peer_host``.
+
+    A socket bound to 127.0.0.1 cannot send off the machine (Linux answers EINVAL), so a peer on
+    another machine needs ``host`` when it names a real interface, else every interface
+    (0.0.0.0); a loopback peer keeps the socket on loopback, unreachable from the network.
+    """
+    if is_loopback(peer_host):
+        return "127.0.0.1"
+    return "0.0.0.0" if is_loopback(host) else host
+
+
 @dataclass
 class UdpEndpoint:
     """One UDP socket of the SITL: bound locally, sending to a fixed peer and/or to whoever wrote.
 
     ``peer`` set and ``bind`` ephemeral: like ArduSub streaming to a ground station on 14550 and
     taking its commands back on the same socket. ``bind`` fixed, no ``peer``: a port the companion
-    writes to; replies go to the senders seen (at most :data:`MAX_CLIENTS`).
+    writes to; replies go to the senders seen (at most :data:`MAX_CLIENTS`). The peer is resolved
+    to a numeric address once, here. No SO_REUSEADDR: on UDP it would let a second SITL bind the
+    same port and silently take the companion's traffic, so a taken port is an ``OSError``.
     """
 
     name: str
@@ -88,11 +125,17 @@ class UdpEndpoint:
     bind: tuple[str, int] = ("127.0.0.1", 0)
     peer: tuple[str, int] | None = None
     clients: list[tuple[str, int]] = field(default_factory=list)
+    send_errors: int = field(default=0, init=False)  #: datagrams the OS refused to send
 
     def __post_init__(self) -> None:
+        if self.peer is not None:
+            self.peer = resolve_ipv4(self.peer)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind(self.bind)
+        try:
+            self.sock.bind(self.bind)
+        except BaseException:
+            self.sock.close()
+            raise
         self.sock.setblocking(False)
 
     @property
@@ -124,10 +167,20 @@ class UdpEndpoint:
     def send(self, msg: mavlink2.MAVLink_message) -> None:
         buf = self.codec.encode(msg)
         for addr in ([self.peer] if self.peer else []) + self.clients:
-            try:
-                self.sock.sendto(buf, addr)
-            except OSError:  # peer gone or buffer full: UDP is lossy by contract
-                pass
+            self.sendto(buf, addr)
+
+    def sendto(self, buf: bytes, addr: tuple[str, int]) -> bool:
+        """Send one datagram; never raises. UDP is lossy by contract (peer gone, buffer full), but
+        a refusal is counted in :attr:`send_errors` and the first one logged, so a peer the socket
+        can never reach (wrong interface, no route) shows instead of looking like a quiet GCS."""
+        try:
+            self.sock.sendto(buf, addr)
+            return True
+        except OSError as exc:
+            if self.send_errors == 0:
+                log.warning("%s: cannot send to %s:%d (%s); counting further failures", self.name, *addr, exc)
+            self.send_errors += 1
+            return False
 
     def close(self) -> None:
         self.sock.close()

@@ -14,6 +14,7 @@ import argparse
 import logging
 import math
 import signal
+import socket
 
 from sim.ardusub_emulator import EmulatorConfig
 from firmware_bridge.camera_stream import CAMERA_PORT
@@ -23,11 +24,16 @@ log = logging.getLogger("aquawam.sitl")
 
 
 def _host_port(text: str) -> tuple[str, int]:
+    """``--gcs HOST:PORT`` (``:PORT`` means 127.0.0.1) → ``(host, port)``; anything else is a
+    ValueError, which :func:`run` reports in one line (exit 2), not a traceback."""
     host, _, port = text.rpartition(":")
     try:
-        return host or "127.0.0.1", int(port)
+        n = int(port)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, found {text!r}") from None
+        n = -1
+    if not 1 <= n <= 65535:
+        raise ValueError(f"--gcs expected HOST:PORT with a port in [1, 65535], found {text!r}")
+    return host or "127.0.0.1", n
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -81,6 +87,9 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
     try:
         sitl = Sitl(config)
+    except socket.gaierror as exc:  # an OSError, but a wrong name rather than a busy port
+        log.error("aquawam sitl: cannot resolve the ground station %s:%d (%s)", *config.gcs_peer, exc)
+        return 2
     except OSError as exc:
         log.error("aquawam sitl: cannot open a port (%s); is another SITL running?", exc)
         return 1

@@ -36,8 +36,9 @@ from firmware_bridge.signing import load_signing_key
 from sim.ardusub_emulator import ArduSubEmulator, EmulatorConfig
 from firmware_bridge.camera_stream import CameraSender
 from sim.dvl_server import DvlServer
+from sim.cameras import Water
 from sim.env import AquaEnv, EnvConfig, EpisodeSpec
-from sim.mavlink_transport import MavlinkCodec, UdpEndpoint
+from sim.mavlink_transport import MavlinkCodec, UdpEndpoint, local_host_for, resolve_ipv4
 from sim.sitl_vehicle import EnvTelemetry
 
 _CONTROL = frozenset({"RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL"})
@@ -53,10 +54,12 @@ class SitlConfig:
     """Where the SITL listens and what world it simulates.
 
     ``gcs_peer``: the ground station it streams to (QGroundControl's 127.0.0.1:14550), commands
-    accepted back on that socket; None: no GCS endpoint. ``companion_bind``: the port the
-    companion writes to (port 0: ephemeral). ``dvl_bind``: the A50 TCP server. ``camera_peer``
-    and ``cameras``: where and which images go (none by default). ``task``/``trial``: a benchmark
-    trial's scene and initial conditions; otherwise ``episode`` in an empty scene.
+    accepted back on that socket; None: no GCS endpoint. A ground station on another machine gets
+    a socket bound to the companion's host, or to every interface when that is loopback.
+    ``companion_bind``: the port the companion writes to (port 0: ephemeral). ``dvl_bind``: the
+    A50 TCP server. ``camera_peer`` and ``cameras``: where and which images go (none by default).
+    ``task``/``trial``: a benchmark trial's scene and initial conditions; otherwise ``episode`` in
+    an empty scene.
     """
 
     gcs_peer: tuple[str, int] | None = ("127.0.0.1", 14550)
@@ -83,14 +86,18 @@ class SitlConfig:
     record_truth: bool = False  #: keep every step's ground truth in ``truth_log`` (for judging a demo)
 
     def __post_init__(self) -> None:
-        n = DT_S / self.tick_s
-        if self.tick_s <= 0 or abs(n - round(n)) > 1e-9:
+        # the range first: the division must not see 0 (ZeroDivisionError) or NaN
+        if not 0 < self.tick_s <= DT_S or abs(DT_S / self.tick_s - round(DT_S / self.tick_s)) > 1e-9:
             raise ValueError(f"tick_s must divide the 0.1 s control step, found {self.tick_s}")
+        for name in ("gcs_peer", "companion_bind", "dvl_bind", "camera_peer"):
+            addr = getattr(self, name)
+            if addr is not None and not 0 <= addr[1] <= 65535:
+                raise ValueError(f"{name} port must be in [0, 65535], found {addr[1]}")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError(f"signing key must be 32 bytes, found {len(self.signing_key)} bytes")
         if self.cameras and self.camera_peer is None:
             raise ValueError(f"cameras {self.cameras} need a camera_peer to send to")
-        if self.camera_hz <= 0 or self.camera_hz > 10:
+        if not 0 < self.camera_hz <= 10:
             raise ValueError(f"camera_hz must be in (0, 10], found {self.camera_hz}")
         if self.task is not None and self.episode is not None:
             raise ValueError("give either a task (its trial's episode) or an episode, not both")
@@ -132,18 +139,43 @@ class Sitl:
     def __init__(self, config: SitlConfig = SitlConfig()) -> None:
         self.config = c = config
         env_cfg, episode, seed, self.spec = _world(c)
+        self.gcs = self.tlog = self.dvl = self._cameras = self._camera_sender = None
+        self.endpoints: list[UdpEndpoint] = []
         self.env = AquaEnv(env_cfg)
-        obs, info = self.env.reset(seed=seed, options={"episode": episode})
-        self.telemetry = EnvTelemetry(info["sensors"], np.array(episode.position_ned_m),
-                                      object_pose_gripper=_object_pose(obs))
-        self._ticks = 0
-        self.clock = self.sim_time_s if c.lockstep else time.monotonic
-        self.emulator = ArduSubEmulator(self.telemetry, c.emulator, self.clock)
+        try:  # a port that is taken must not leave the ones already opened bound
+            obs, info = self.env.reset(seed=seed, options={"episode": episode})
+            self.telemetry = EnvTelemetry(info["sensors"], np.array(episode.position_ned_m),
+                                          object_pose_gripper=_object_pose(obs))
+            self._ticks = 0
+            self.clock = self.sim_time_s if c.lockstep else time.monotonic
+            self.emulator = ArduSubEmulator(self.telemetry, c.emulator, self.clock)
+            self._open_io(episode.water or env_cfg.water)
+        except BaseException:
+            self.close()
+            raise
+        self._camera_every = max(1, int(round(10.0 / c.camera_hz)))
+        self._held = self._sample_command()
+        self.trace: deque[StepRecord] = deque(maxlen=c.trace_len)
+        self.truth_log: list = [info["truth"]] if c.record_truth else []
+        self.statustexts: deque[tuple[float, str]] = deque(maxlen=1000)  #: from the companion/GCS
+        self.control_messages = 0  #: RC override / MANUAL_CONTROL handled
+        self.dvl_reports_sent = 0  #: DVL reports that reached a client
+        self.overruns = 0  #: real time: control steps that started late by more than one tick
+        self.thruster_log: list[tuple[float, tuple[int, ...]]] = []  #: (monotonic, servo 1..8 µs)
+        self._last_pwm: tuple[int, ...] | None = None
+        self.last_rx_s: dict[str, float] = {}  #: endpoint name → clock time of its last good message
+
+    def _open_io(self, water: Water) -> None:
+        """The sockets, the tlog and the cameras, in that order (:meth:`close` frees what exists)."""
+        c = self.config
         codec = lambda: MavlinkCodec(c.emulator.sysid, c.emulator.compid, signing_key=c.signing_key)  # noqa: E731
         self.companion = UdpEndpoint("companion", codec(), bind=c.companion_bind)
-        self.gcs = UdpEndpoint("gcs", codec(), peer=c.gcs_peer) if c.gcs_peer else None
-        self.endpoints = [e for e in (self.companion, self.gcs) if e is not None]
-        self.tlog = None
+        self.endpoints.append(self.companion)
+        if c.gcs_peer:
+            peer = resolve_ipv4(c.gcs_peer)
+            bind = (local_host_for(peer[0], c.companion_bind[0]), 0)
+            self.gcs = UdpEndpoint("gcs", codec(), bind=bind, peer=peer)
+            self.endpoints.append(self.gcs)
         if c.tlog_path is not None:  # what a ground station on the GCS port sees, and what it sent
             from sim.sitl_tlog import TlogWriter
 
@@ -158,24 +190,12 @@ class Sitl:
             from sim.scenes import BOAT_BODY
 
             self._boat = self.env.vehicle.model.body(BOAT_BODY).mocapid[0]
-        self._cameras = self._camera_sender = None
         if c.cameras:
             from sim.cameras import Cameras
 
             self._cameras = Cameras(self.env.vehicle.model, c.image_size, c.cameras)
-            self._cameras.set_water(episode.water or env_cfg.water)
+            self._cameras.set_water(water)
             self._camera_sender = CameraSender(c.camera_peer)
-        self._camera_every = max(1, int(round(10.0 / c.camera_hz)))
-        self._held = self._sample_command()
-        self.trace: deque[StepRecord] = deque(maxlen=c.trace_len)
-        self.truth_log: list = [info["truth"]] if c.record_truth else []
-        self.statustexts: deque[tuple[float, str]] = deque(maxlen=1000)  #: from the companion/GCS
-        self.control_messages = 0  #: RC override / MANUAL_CONTROL handled
-        self.dvl_reports_sent = 0  #: DVL reports that reached a client
-        self.overruns = 0  #: real time: control steps that started late by more than one tick
-        self.thruster_log: list[tuple[float, tuple[int, ...]]] = []  #: (monotonic, servo 1..8 µs)
-        self._last_pwm: tuple[int, ...] | None = None
-        self.last_rx_s: dict[str, float] = {}  #: endpoint name → clock time of its last good message
 
     # --- clocks -------------------------------------------------------------------------------
     def sim_time_s(self) -> float:
@@ -219,10 +239,8 @@ class Sitl:
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
             self.statustexts.append((self.clock(), text.rstrip("\x00")))
             if ep is self.companion and self.gcs is not None and self.gcs.peer is not None:
-                try:  # as received, with the companion's ids (and signature)
-                    self.gcs.sock.sendto(bytes(msg.get_msgbuf()), self.gcs.peer)
-                except OSError:
-                    pass
+                # as received, with the companion's ids (and signature)
+                self.gcs.sendto(bytes(msg.get_msgbuf()), self.gcs.peer)
 
     # --- physics ------------------------------------------------------------------------------
     def _sample_command(self) -> np.ndarray:
@@ -328,11 +346,13 @@ class Sitl:
             self.advance(per * self.config.tick_s)
 
     def close(self) -> None:
+        """Free the ports, the tlog, the cameras and the physics (also what a failed start opened)."""
         if self.tlog is not None:
             self.tlog.close()
         for ep in self.endpoints:
             ep.close()
-        self.dvl.close()
+        if self.dvl is not None:
+            self.dvl.close()
         if self._camera_sender is not None:
             self._camera_sender.close()
         if self._cameras is not None:
