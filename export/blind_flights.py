@@ -3,9 +3,10 @@
     python -m export.blind_flights CKPT [CKPT ...] [--data data/aquawam-v1d] [--json PATH]
 
 Blind flights (``aquawam collect … --blind N``, export.play.blind) are the runtime's own flights with
-its DVL withheld from a drawn time on and recorded throughout. The collection is split as training
-splits it (the default held-out fraction and seed), so a checkpoint trained on that collection has
-seen none of these flights, and one trained before blind flights existed has seen none either.
+its DVL withheld from a drawn time on and recorded throughout. The collection is split as each
+checkpoint's training split it (the held-out fraction and seed of its recorded config), so a checkpoint
+trained on that collection has seen none of its flights, and one trained before blind flights existed
+has seen none either.
 Windows start where the DVL was withheld; the estimator against IMU integration, as in the training
 report.
 """
@@ -17,13 +18,16 @@ import json
 import sys
 from pathlib import Path
 
+from aquawam_edge.atomic import atomic_write_text
 from export.cli_train import _finite
 from export.dataset import BLIND_KIND, EpisodeSet
 from export.train import estimator_report, held_out, load_checkpoint
 
 
-def held_out_flights(es: EpisodeSet) -> EpisodeSet:
-    flights = [e for e in held_out(es).episodes if e.kind == BLIND_KIND]
+def held_out_flights(es: EpisodeSet, config: dict | None = None) -> EpisodeSet:
+    """The blind flights that training with ``config`` (a checkpoint's ``extra["report"]["config"]``;
+    TrainConfig's defaults where absent) held out of ``es``."""
+    flights = [e for e in held_out(es, config).episodes if e.kind == BLIND_KIND]
     if not flights:
         raise SystemExit(f"{es.source}: no held-out blind flights (collect some with --blind N --extend)")
     return EpisodeSet(flights)
@@ -36,23 +40,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
     es = EpisodeSet.load(a.data)
-    flights = held_out_flights(es)
-    out = {"data": str(a.data), "dataset_fingerprint": es.fingerprint,
-           "n_flights": len(flights.episodes), "checkpoints": {}}
-    print(f"{len(flights.episodes)} held-out blind flights of {a.data}, from where the DVL was withheld")
+    out = {"data": str(a.data), "dataset_fingerprint": es.fingerprint, "checkpoints": {}}
+    print(f"held-out blind flights of {a.data} (each checkpoint's own split), from where the DVL was withheld")
     print(f"{'checkpoint':40s} {'window':>6s} {'windows':>7s} {'estimator cm/s':>14s} {'IMU cm/s':>9s} {'ratio':>7s}")
     for ck in a.checkpoints:
-        models, fp, _ = load_checkpoint(ck)
+        models, fp, extra = load_checkpoint(ck)
         if "estimator" not in models:
             raise SystemExit(f"{ck}: no estimator in this checkpoint")
+        # its own split: with another --seed or --held-out, the default split holds flights it trained on
+        flights = held_out_flights(es, extra.get("report", {}).get("config"))
         r = estimator_report(models["estimator"], flights, withheld_only=True)
-        out["checkpoints"][str(ck)] = {"dataset_fingerprint": fp, **r}
+        out["checkpoints"][str(ck)] = {"dataset_fingerprint": fp, "n_flights": len(flights.episodes),
+                                       "flights": [e.name for e in flights.episodes], **r}
         for k, v in r.items():
             if isinstance(v, dict) and "ratio" in v:
                 print(f"{str(ck):40s} {k:>6s} {v['n_windows']:7d} {100 * v['estimator_rmse_m_s']:14.2f} "
                       f"{100 * v['imu_integration_rmse_m_s']:9.1f} {v['ratio']:7.4f}")
     if a.json:
-        a.json.write_text(json.dumps(_finite(out), indent=1))
+        atomic_write_text(a.json, json.dumps(_finite(out), indent=1))
     return 0
 
 

@@ -9,8 +9,25 @@ from pathlib import Path
 
 import torch
 
+from aquawam_edge import layout as L
+from aquawam_edge.atomic import atomic_write_text
+from aquawam_edge.errors import AquawamError
+from export.cli_args import count, fraction, positive_float, positive_int
 from export.dataset import EpisodeSet
 from export.train import TrainConfig, save_checkpoint, train_all
+
+SCALES = (L.VEHICLE.dim, L.FULL.dim)
+
+
+def scales(text: str) -> tuple[int, ...]:
+    """``19,35``: the state widths to train, each once, among SCALES."""
+    try:
+        got = tuple(int(s) for s in text.split(","))
+    except ValueError:
+        got = ()
+    if not got or len(set(got)) != len(got) or not set(got) <= set(SCALES):
+        raise argparse.ArgumentTypeError(f"state widths among {SCALES}, comma-separated, each once; got {text!r}")
+    return got
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,18 +35,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", type=Path, help="folder of *.npz episodes (and generator.json)")
     parser.add_argument("--out", type=Path, default=Path("runs/train"), help="folder for checkpoint.pt")
     parser.add_argument("--report", type=Path, help="write the held-out training report (JSON) here")
-    parser.add_argument("--scales", default="19,35", help="state widths to train, comma-separated")
-    parser.add_argument("--steps", type=int, default=d.steps)
-    parser.add_argument("--estimator-steps", type=int, default=d.estimator_steps, help="0 = --steps")
-    parser.add_argument("--outcome-steps", type=int, default=d.outcome_steps, help="0 = --steps")
-    parser.add_argument("--batch-size", type=int, default=d.batch_size)
-    parser.add_argument("--lr", type=float, default=d.lr)
-    parser.add_argument("--width", type=int, default=d.width, help="hidden width (paper 384)")
-    parser.add_argument("--token-dim", type=int, default=d.token_dim, help="disturbance token size (paper 96)")
-    parser.add_argument("--held-out", type=float, default=d.held_out_fraction, help="fraction of episodes held out")
-    parser.add_argument("--seed", type=int, default=d.seed)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (the dev machine has 2 cores)")
-    parser.add_argument("--workers", type=int, default=1,
+    parser.add_argument("--scales", type=scales, default=SCALES, help="state widths to train, comma-separated")
+    parser.add_argument("--steps", type=positive_int, default=d.steps)
+    parser.add_argument("--estimator-steps", type=count, default=d.estimator_steps, help="0 = --steps")
+    parser.add_argument("--outcome-steps", type=count, default=d.outcome_steps, help="0 = --steps")
+    parser.add_argument("--batch-size", type=positive_int, default=d.batch_size)
+    parser.add_argument("--lr", type=positive_float, default=d.lr)
+    parser.add_argument("--width", type=positive_int, default=d.width, help="hidden width (paper 384)")
+    parser.add_argument("--token-dim", type=positive_int, default=d.token_dim,
+                        help="disturbance token size (paper 96)")
+    parser.add_argument("--held-out", type=fraction, default=d.held_out_fraction,
+                        help="fraction of episodes held out")
+    parser.add_argument("--seed", type=count, default=d.seed)
+    parser.add_argument("--threads", type=positive_int, default=1, help="torch threads (the dev machine has 2 cores)")
+    parser.add_argument("--workers", type=positive_int, default=1,
                         help="processes: >1 trains the 19-dim lane (predictor, estimator) and the 35-dim lane "
                              "(predictor, outcome head) side by side, one torch thread each")
     parser.add_argument("--no-play", action="store_true", help="ablation: train without the play episodes")
@@ -51,21 +70,38 @@ def _finite(obj):
 
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
-    cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, held_out_fraction=args.held_out,
-                      seed=args.seed, no_play=args.no_play, use_token=not args.no_token, amortized=args.amortized,
-                      width=args.width, token_dim=args.token_dim, estimator_steps=args.estimator_steps,
-                      outcome_steps=args.outcome_steps, progress=not args.no_progress)
-    es = EpisodeSet.load(args.data)
-    scales = tuple(int(s) for s in args.scales.split(","))
-    models, report = train_all(es, cfg, scales, workers=args.workers)
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, held_out_fraction=args.held_out,
+                          seed=args.seed, no_play=args.no_play, use_token=not args.no_token, amortized=args.amortized,
+                          width=args.width, token_dim=args.token_dim, estimator_steps=args.estimator_steps,
+                          outcome_steps=args.outcome_steps, progress=not args.no_progress)
+    except ValueError as exc:  # TrainConfig's own checks, for callers that build args by hand
+        raise SystemExit(f"aquawam train: {exc}") from None
+    # everything that can be wrong with the data is checked before the first step is trained
+    try:
+        es = EpisodeSet.load(args.data)
+        es.split(cfg.held_out_fraction, cfg.seed)
+    except (OSError, ValueError) as exc:  # no folder or episodes, an unreadable episode, too few to split
+        raise SystemExit(f"aquawam train: {args.data}: {exc}") from None
+    scales = tuple(args.scales)
+    if max(scales) > es.state_dim:
+        raise SystemExit(f"aquawam train: --scales {','.join(map(str, scales))}: the episodes of {args.data} "
+                         f"have {es.state_dim}-dim states; train --scales {es.state_dim} or collect full states")
+    try:
+        models, report = train_all(es, cfg, scales, workers=args.workers)
+    except AquawamError as exc:  # the dataset changed under the run (a collection still writing)
+        raise SystemExit(f"aquawam train: {exc}") from None
     ckpt = args.out / "checkpoint.pt"
-    save_checkpoint(ckpt, models, es.fingerprint, {"report": _finite(report)})
-    print(f"wrote {ckpt} ({', '.join(models)})")
-    if args.report:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text(json.dumps(_finite(report), indent=1))
-        print(f"wrote {args.report}")
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+        save_checkpoint(ckpt, models, es.fingerprint, {"report": _finite(report)})
+        print(f"wrote {ckpt} ({', '.join(models)})")
+        if args.report:
+            args.report.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(args.report, json.dumps(_finite(report), indent=1))
+            print(f"wrote {args.report}")
+    except OSError as exc:  # a full disk, a folder that cannot be written: the old files are kept whole
+        raise SystemExit(f"aquawam train: {exc}") from None
     for S in scales:
         r = report[f"predictor_{S}"]
         print(f"predictor {S}: 2-s velocity RMSE {r['all']['predictor']['velocity_rmse_2s_m_s']:.4f} m/s, "

@@ -16,6 +16,7 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import math
 import multiprocessing as mp
 import sys
 from dataclasses import dataclass, field
@@ -24,12 +25,16 @@ from pathlib import Path
 import numpy as np
 
 from aquawam_edge.atomic import atomic_write, atomic_write_text
+from aquawam_edge.errors import AquawamError
+from export.cli_args import count, positive_float, positive_int
 from export.dataset import EpisodeSet
 
 #: first benchmark trial of each kind (the evaluation uses 0–39; these ranges never meet it)
 TRIAL0 = {"demo": 1000, "play_ou": 10000, "play_scenes": 20000, "play_deploy": 30000, "play_grasp": 40000,
           "blind": 50000}
 SETTINGS_FILE = "generator.json"
+#: The dataset fingerprint of a complete collection; absent while one is incomplete or being written.
+FINGERPRINT_FILE = "FINGERPRINT"
 DEFAULT_COUNTS = {"play_ou": 60, "play_scenes": 40, "play_deploy": 40, "play_grasp": 480, "demo": 60, "blind": 0}
 DEFAULT_SECONDS = {"play_ou": 90.0, "play_scenes": 90.0, "play_deploy": 90.0, "play_grasp": 40.0, "demo": 180.0,
                    "blind": 60.0}
@@ -38,7 +43,7 @@ DEFAULT_SECONDS = {"play_ou": 90.0, "play_scenes": 90.0, "play_deploy": 90.0, "p
 LATER_KINDS = ("blind",)
 
 
-class SettingsMismatchError(ValueError):
+class SettingsMismatchError(AquawamError, ValueError):
     """The folder holds a collection made with other settings: resume needs the same ones."""
 
 
@@ -175,13 +180,18 @@ def collect(out: str | Path, cfg: CollectConfig, workers: int = 1, progress: boo
 
     limit: stop after this many new episodes (for tests and partial runs); the plan is unchanged.
     extend: the folder may hold a smaller collection with otherwise equal settings (``_extends``).
+    The folder's FINGERPRINT file names the dataset only while it is complete: it is removed before
+    anything is written and written again (atomically) once every planned episode is there.
     """
     from tqdm import tqdm  # noqa: PLC0415
 
+    if limit is not None and limit < 0:
+        raise ValueError(f"limit must be ≥ 0 (or None for no limit), got {limit}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     settings = cfg.settings()
     _check_settings(out, settings, extend)
+    (out / FINGERPRINT_FILE).unlink(missing_ok=True)  # stale from here on, whether or not this run finishes
     for stale in out.glob(".*.tmp.npz"):  # a killed writer's temporary: never an episode
         stale.unlink()
     todo = [(n, k, t) for n, k, t in plan(cfg) if not (out / f"{n}.npz").exists()]
@@ -207,27 +217,39 @@ def collect(out: str | Path, cfg: CollectConfig, workers: int = 1, progress: boo
                "steps_written": steps, "closures_written": closures, "plan_fingerprint": plan_fingerprint(cfg)}
     if done_before + len(jobs) == len(plan(cfg)):
         summary["dataset_fingerprint"] = EpisodeSet.load(out).fingerprint
-        (out / "FINGERPRINT").write_text(summary["dataset_fingerprint"] + "\n")
+        atomic_write_text(out / FINGERPRINT_FILE, summary["dataset_fingerprint"] + "\n")
     return summary
+
+
+def seconds_json(text: str) -> dict[str, float]:
+    """``{"play_ou": 6}``: the longest duration per kind, s (the kinds are checked by CollectConfig)."""
+    try:
+        got = json.loads(text)
+    except json.JSONDecodeError:
+        got = None
+    if not isinstance(got, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                            and math.isfinite(v) for v in got.values()):
+        raise argparse.ArgumentTypeError(f'a JSON object of kind: seconds (e.g. {{"play_ou": 6}}), got {text!r}')
+    return {k: float(v) for k, v in got.items()}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     d = CollectConfig()
     parser.add_argument("out", type=Path, help="dataset folder (created; an existing one is resumed)")
     for kind in TRIAL0:
-        parser.add_argument(f"--{kind.replace('_', '-')}", type=int, default=d.counts[kind],
+        parser.add_argument(f"--{kind.replace('_', '-')}", type=count, default=d.counts[kind],
                             help=f"{kind} episodes (default {d.counts[kind]})")
-    parser.add_argument("--seconds-scale", type=float, default=1.0,
+    parser.add_argument("--seconds-scale", type=positive_float, default=1.0,
                         help="multiply every episode's longest duration (tiny test collections)")
-    parser.add_argument("--seconds-json", default="{}",
+    parser.add_argument("--seconds-json", type=seconds_json, default="{}",
                         help='longest duration per kind, s, as JSON (e.g. \'{"play_ou": 6}\'; after --seconds-scale)')
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--blind-bundle", default="models/aquawam-v1",
                         help="the bundle whose runtime flies the --blind episodes (its DVL withheld)")
     parser.add_argument("--extend", action="store_true",
                         help="add episodes to an existing collection (larger counts, otherwise the same settings)")
-    parser.add_argument("--workers", type=int, default=1, help="parallel simulator processes")
-    parser.add_argument("--limit", type=int, help="stop after this many new episodes")
+    parser.add_argument("--workers", type=positive_int, default=1, help="parallel simulator processes")
+    parser.add_argument("--limit", type=count, help="stop after this many new episodes")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -235,14 +257,24 @@ def config_from_args(args: argparse.Namespace) -> CollectConfig:
     d = CollectConfig()
     counts = {k: getattr(args, k) for k in TRIAL0}
     seconds = {k: round(v * args.seconds_scale, 3) for k, v in d.seconds.items()}
-    seconds.update({k: float(v) for k, v in json.loads(args.seconds_json).items()})
+    seconds.update(args.seconds_json)
     return CollectConfig(counts=counts, seconds=seconds, seed=args.seed,
                          blind_bundle=args.blind_bundle if counts["blind"] else "")
 
 
 def run(args: argparse.Namespace) -> int:
-    summary = collect(args.out, config_from_args(args), workers=args.workers, progress=not args.no_progress,
-                      limit=args.limit, extend=args.extend)
+    try:  # the settings, checked before anything is simulated
+        cfg = config_from_args(args)
+        cfg.settings()  # a blind flight's bundle must exist and be readable
+    except (ValueError, OSError) as exc:
+        raise SystemExit(f"aquawam collect: {exc}") from None
+    try:
+        summary = collect(args.out, cfg, workers=args.workers, progress=not args.no_progress,
+                          limit=args.limit, extend=args.extend)
+    except AquawamError as exc:  # the folder holds a collection with other settings
+        raise SystemExit(f"aquawam collect: {exc}") from None
+    except OSError as exc:  # a folder that cannot be written, a full disk: what was written is kept, resumable
+        raise SystemExit(f"aquawam collect: {exc}; the episodes written so far are kept, run again to resume") from None
     print(json.dumps(summary, indent=1))
     return 0
 

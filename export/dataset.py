@@ -81,6 +81,12 @@ def _episode_files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.glob("*.npz") if not p.name.startswith("."))
 
 
+def _listing(folder: Path) -> tuple:
+    """(name, size, mtime) of the episodes and generator.json: what ``EpisodeSet.verify`` compares."""
+    files = _episode_files(folder) + [folder / "generator.json"]
+    return tuple((p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in files if p.exists())
+
+
 def _read_episode(path: Path) -> Episode:
     with np.load(path, allow_pickle=False) as z:
         extra = {k: z[k] for k in ("closure_steps", "closure_held") if k in z}
@@ -91,9 +97,13 @@ def _read_episode(path: Path) -> Episode:
 
 
 class EpisodeSet:
-    """Episodes and their fingerprint; a folder-backed set can check it has not changed."""
+    """Episodes and their fingerprint; a folder-backed set can check it has not changed.
 
-    def __init__(self, episodes, settings: dict | None = None, source: Path | None = None) -> None:
+    listing: the folder's ``_listing`` from before its episodes were read (``load``), so a file that
+    changes while they are read differs from it; default: the listing now."""
+
+    def __init__(self, episodes, settings: dict | None = None, source: Path | None = None,
+                 listing: tuple | None = None) -> None:
         self.episodes = tuple(episodes)
         if not self.episodes:
             raise ValueError("an episode set needs at least one episode")
@@ -104,25 +114,23 @@ class EpisodeSet:
         self.settings = dict(settings or {})
         self.source = source
         self.fingerprint = fingerprint(self.episodes, self.settings)
-        self._stat = self._listing() if source else None
+        self._stat = (listing if listing is not None else _listing(source)) if source else None
 
     @classmethod
     def load(cls, folder: str | Path) -> EpisodeSet:
         folder = Path(folder)
+        # listed before anything is read: an episode that lands during the read makes verify() look again
+        listing = _listing(folder)
         files = _episode_files(folder)
         if not files:
             raise FileNotFoundError(f"no *.npz episodes in {folder}")
         gen = folder / "generator.json"
         settings = json.loads(gen.read_text()) if gen.exists() else {}
-        return cls([_read_episode(p) for p in files], settings, folder)
-
-    def _listing(self) -> tuple:
-        files = _episode_files(self.source) + [self.source / "generator.json"]
-        return tuple((p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in files if p.exists())
+        return cls([_read_episode(p) for p in files], settings, folder, listing)
 
     def verify(self) -> None:
         """Raise DatasetChangedError if the folder's episodes no longer give this fingerprint."""
-        if self.source is None or self._listing() == self._stat:
+        if self.source is None or _listing(self.source) == self._stat:
             return
         now = EpisodeSet.load(self.source).fingerprint
         if now != self.fingerprint:

@@ -37,6 +37,33 @@ class ParityError(AquawamError):
     """An exported graph disagrees with its torch module beyond the tolerance."""
 
 
+class BundleOutError(AquawamError):
+    """The folder named to receive a bundle is not one that may be replaced."""
+
+
+def check_out_dir(out_dir: str | Path, keep=()) -> Path:
+    """``out_dir`` resolved, if writing a bundle there deletes nothing but an older bundle.
+
+    Writing a bundle replaces the whole folder, so anything else there would be lost: refused are a
+    path that is not a folder, a folder without a manifest.json (not a bundle: a dataset, a home
+    folder, ``.``), and a folder that is or holds the current folder or any path in ``keep`` (the
+    checkpoint, the episodes). A path that does not exist yet is fine.
+    """
+    out = Path(out_dir).resolve()
+    if out.exists():
+        if not out.is_dir():
+            raise BundleOutError(f"--out {out_dir} is not a folder; name a new folder or an existing bundle")
+        if not (out / B.MANIFEST).is_file():
+            raise BundleOutError(f"--out {out_dir} exists and is not a bundle (no {B.MANIFEST}), and writing a "
+                                 "bundle replaces the whole folder; name a new folder or an existing bundle")
+    for path in (Path.cwd(), *keep):
+        p = Path(path).resolve()
+        if p == out or out in p.parents:
+            raise BundleOutError(f"--out {out_dir} holds {path}, which replacing the folder would delete; "
+                                 "name a folder of its own for the bundle")
+    return out
+
+
 def _export(module: torch.nn.Module, args: tuple, path: Path, inputs: list[str], outputs: list[str],
             dynamic: dict, metadata: dict[str, str], opset: int) -> None:
     module = module.eval()
@@ -224,14 +251,19 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
                  episodes: EpisodeSet | None = None, recorded: dict[int, Windows] | None = None,
                  fp16: bool = True, n_candidates: int = 256, seed: int = 0, opset: int = OPSET,
                  fingerprint: str | None = None, inference_form: bool = True, trust: dict | None = None) -> dict:
-    """Write the bundle folder atomically (built beside it, then renamed); returns the manifest.
+    """Write the bundle folder atomically (built beside it, then swapped in); returns the manifest.
+
+    ``out_dir`` must be new or an existing bundle (``check_out_dir``); a failed export leaves the old
+    bundle as it was.
 
     predictors: {19: …, 35: …}; recorded: windows per state width for the parity check;
     episodes: the play snippets' source; fingerprint: the training data's (default: episodes');
     inference_form: the fp32 predictors in the inference form (export_predictor); trust: the trust
     statistic's calibration (export.trust_calibration), written as the manifest's ``trust``.
     """
-    out_dir = Path(out_dir)
+    if n_candidates < 1:  # checked before the graphs, which take the time
+        raise ValueError(f"n_candidates must be ≥ 1, got {n_candidates}")
+    out_dir = check_out_dir(out_dir)
     recorded = recorded or {}
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
@@ -284,10 +316,25 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
         if trust is not None:
             manifest["trust"] = trust
         (tmp / B.MANIFEST).write_text(json.dumps(manifest, indent=1))
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.rename(out_dir)
+        _swap_in(tmp, check_out_dir(out_dir))  # checked again: the folder may have changed during the export
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
     return manifest
+
+
+def _swap_in(new: Path, out_dir: Path) -> None:
+    """Rename ``new`` to ``out_dir``; an old bundle there is moved aside first and deleted only once the
+    new one is in place (put back if the rename fails), so ``out_dir`` is never left without a bundle."""
+    if not out_dir.exists():
+        new.rename(out_dir)
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old.", dir=out_dir.parent))
+    old.rmdir()  # only the unique name is wanted: rename needs the target absent (or an empty folder)
+    out_dir.rename(old)
+    try:
+        new.rename(out_dir)
+    except BaseException:
+        old.rename(out_dir)
+        raise
+    shutil.rmtree(old)

@@ -6,7 +6,9 @@ its baselines (constant velocity, nominal network alone, least-squares Fossen-fo
 from __future__ import annotations
 
 import dataclasses
+import io
 import multiprocessing
+import pickle
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
@@ -17,6 +19,8 @@ from torch import nn
 from tqdm import tqdm
 
 from aquawam_edge import layout as L
+from aquawam_edge.atomic import atomic_write
+from aquawam_edge.errors import AquawamError
 from export.dataset import BLIND_KIND, PLAY_KINDS, EpisodeSet, NormStats, Windows, make_windows
 from export.models import (AmortizedConfig, AmortizedPolicy, EstimatorConfig, OutcomeConfig, OutcomeHead,
                            Predictor, PredictorConfig, VelocityEstimator)
@@ -225,11 +229,18 @@ _CLASSES = {"Predictor": (Predictor, PredictorConfig), "VelocityEstimator": (Vel
             "OutcomeHead": (OutcomeHead, OutcomeConfig), "AmortizedPolicy": (AmortizedPolicy, AmortizedConfig)}
 
 
+class CheckpointError(AquawamError):
+    """A file is not a checkpoint that ``save_checkpoint`` wrote."""
+
+
 def save_checkpoint(path, models: dict[str, nn.Module], fingerprint: str, extra: dict | None = None) -> None:
-    """Every network's class, config and weights (normalisation buffers included) in one file."""
+    """Every network's class, config and weights (normalisation buffers included) in one file, written
+    atomically: a write that fails (a full disk) leaves the previous checkpoint whole and loadable."""
     blob = {name: {"class": type(m).__name__, "config": dataclasses.asdict(m.config), "state": m.state_dict()}
             for name, m in models.items()}
-    torch.save({"models": blob, "dataset_fingerprint": fingerprint, "extra": extra or {}}, path)
+    buf = io.BytesIO()  # serialised first: torch reports a failed file write as a RuntimeError, not an OSError
+    torch.save({"models": blob, "dataset_fingerprint": fingerprint, "extra": extra or {}}, buf)
+    atomic_write(path, lambda f: f.write(buf.getbuffer()))
 
 
 def held_out(es: EpisodeSet, config: dict | None = None) -> EpisodeSet:
@@ -241,7 +252,15 @@ def held_out(es: EpisodeSet, config: dict | None = None) -> EpisodeSet:
 
 def load_checkpoint(path) -> tuple[dict[str, nn.Module], str, dict]:
     """(models by name, dataset fingerprint, extra) from ``save_checkpoint``."""
-    blob = torch.load(path, map_location="cpu", weights_only=False)
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=False)
+    except FileNotFoundError:
+        raise CheckpointError(f"no checkpoint at {path}; `aquawam train` writes one (OUT/checkpoint.pt)") from None
+    except (pickle.UnpicklingError, EOFError, RuntimeError, IsADirectoryError) as exc:  # a truncated zip: RuntimeError
+        raise CheckpointError(f"{path} is not a checkpoint written by `aquawam train`: {exc}") from None
+    if not isinstance(blob, dict) or not {"models", "dataset_fingerprint", "extra"} <= set(blob):
+        raise CheckpointError(f"{path} is not a checkpoint written by `aquawam train`: it lacks models, "
+                              "dataset_fingerprint or extra")
     models = {}
     for name, entry in blob["models"].items():
         cls, cfg_cls = _CLASSES[entry["class"]]

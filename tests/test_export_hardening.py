@@ -1,0 +1,371 @@
+"""Hardening of collect, train and export: `export --out` deletes nothing but an older bundle, a
+failed write keeps the previous checkpoint, report and FINGERPRINT, verify() sees an episode that
+lands during the load, blind flights are scored on each checkpoint's own split, and bad input to
+`aquawam collect|train|export` is one line, not a traceback."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("onnx")
+torch.set_num_threads(1)  # the machine is shared; tiny models gain nothing from more
+
+import export.blind_flights as BF  # noqa: E402
+import export.collect as C  # noqa: E402
+import export.dataset as D  # noqa: E402
+from aquawam_edge import bundle as B  # noqa: E402
+from aquawam_edge import cli  # noqa: E402
+from aquawam_edge import layout as L  # noqa: E402
+from aquawam_edge.errors import AquawamError  # noqa: E402
+from export import onnx_export as X  # noqa: E402
+from export.dataset import DatasetChangedError, EpisodeSet, synthetic_episodes  # noqa: E402
+from export.models import EstimatorConfig, VelocityEstimator  # noqa: E402
+from export.random_bundle import random_bundle  # noqa: E402
+from export.train import TrainConfig, held_out, save_checkpoint, train_all  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = dict(width=16, token_dim=4)
+FINGERPRINT = "FINGERPRINT"  #: collect's record of a complete collection's dataset fingerprint
+
+
+def _save(es: EpisodeSet, folder: Path) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    for e in es.episodes:
+        np.savez(folder / f"{e.name}.npz", states=e.states, commands=e.commands, kind=e.kind,
+                 closure_steps=e.closure_steps, closure_held=e.closure_held)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> tuple[Path, Path]:
+    """(checkpoint, the data folder it was trained on): every network, a few steps, tiny widths."""
+    root = tmp_path_factory.mktemp("trained")
+    data = _save(synthetic_episodes(6, 120, L.FULL.dim), root / "data")
+    es = EpisodeSet.load(data)
+    models, report = train_all(es, TrainConfig(steps=3, progress=False, held_out_fraction=0.34, width=16, token_dim=8))
+    save_checkpoint(root / "checkpoint.pt", models, es.fingerprint, {"report": report})
+    return root / "checkpoint.pt", data
+
+
+@pytest.fixture()
+def no_work(monkeypatch) -> None:
+    """Fail, instead of simulating or training for hours, should bad input get past the checks."""
+    import export.cli_train as T
+
+    monkeypatch.setattr(C, "_job", lambda *_a: pytest.fail("an episode was simulated"))
+    monkeypatch.setattr(T, "train_all", lambda *_a, **_k: pytest.fail("training started"))
+
+
+def _refused(argv: list[str], capsys) -> str:
+    """The one-line message `aquawam ARGV` stops with (its own, or argparse's), asserting it is one."""
+    with pytest.raises(SystemExit) as exc:
+        cli.main([str(a) for a in argv])
+    code = exc.value.code
+    msg = code if isinstance(code, str) else capsys.readouterr().err.strip().splitlines()[-1]
+    assert code not in (0, None) and msg.startswith(f"aquawam {argv[0]}:"), msg
+    return msg
+
+
+# --- 1. export --out replaces nothing but a bundle ------------------------------------------------
+
+def test_export_out_the_data_folder_is_refused_and_deletes_nothing(trained, tmp_path, capsys):
+    ckpt, data = trained
+    copy = _save(EpisodeSet.load(data), tmp_path / "copy")
+    before = sorted(p.name for p in copy.iterdir())
+    msg = _refused(["export", ckpt, "--out", copy, "--data", copy, "--no-fp16"], capsys)
+    assert "not a bundle" in msg
+    assert sorted(p.name for p in copy.iterdir()) == before
+
+
+def test_export_out_the_current_folder_is_refused_and_deletes_nothing(trained, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "precious.txt").write_text("keep")
+    _refused(["export", trained[0], "--out", ".", "--no-fp16"], capsys)
+    assert (tmp_path / "precious.txt").read_text() == "keep"
+
+
+def test_export_out_a_file_is_refused(trained, tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("keep")
+    assert "not a folder" in _refused(["export", trained[0], "--out", tmp_path / "notes.txt"], capsys)
+    assert (tmp_path / "notes.txt").read_text() == "keep"
+
+
+def test_export_out_a_bundle_that_holds_the_checkpoint_or_the_data_is_refused(trained, tmp_path, capsys):
+    ckpt, data = trained
+    bundle = tmp_path / "bundle"
+    bundle.mkdir()
+    (bundle / B.MANIFEST).write_text("{}")
+    (bundle / "checkpoint.pt").write_bytes(ckpt.read_bytes())
+    assert "holds" in _refused(["export", bundle / "checkpoint.pt", "--out", bundle], capsys)
+    inner = _save(EpisodeSet.load(data), bundle / "data")
+    assert "holds" in _refused(["export", ckpt, "--out", bundle, "--data", inner], capsys)
+    assert (bundle / "checkpoint.pt").is_file() and len(list(inner.glob("*.npz"))) == 6
+
+
+def test_write_bundle_refuses_a_folder_that_is_not_a_bundle_before_exporting(tmp_path):
+    (tmp_path / "episode.npz").write_bytes(b"data")
+    with pytest.raises(AquawamError, match="not a bundle"):
+        random_bundle(tmp_path, fp16=False, **TINY)
+    assert [p.name for p in tmp_path.iterdir()] == ["episode.npz"]
+
+
+def test_export_replaces_an_existing_bundle(trained, tmp_path, capsys):
+    ckpt, data = trained
+    out = tmp_path / "bundle"
+    for n in (8, 12):
+        assert cli.main(["export", str(ckpt), "--out", str(out), "--data", str(data), "--no-fp16",
+                         "--n-candidates", str(n)]) == 0
+    assert B.load_bundle(out).candidates.shape[0] == 12
+    assert [p.name for p in tmp_path.iterdir()] == ["bundle"]  # no temporary or old copy left beside it
+
+
+def test_a_failed_swap_keeps_the_old_bundle(tmp_path, monkeypatch):
+    out = tmp_path / "bundle"
+    old = random_bundle(out, seed=0, fp16=False, **TINY)
+    real = Path.rename
+
+    def rename(self, target):  # the finished new bundle cannot be moved into place (a full disk, a crash)
+        if Path(target) == out and self.name.startswith(".bundle.") and ".old." not in self.name:
+            raise OSError(28, "No space left on device")
+        return real(self, target)
+
+    monkeypatch.setattr(Path, "rename", rename)
+    with pytest.raises(OSError):
+        random_bundle(out, seed=1, fp16=False, **TINY)
+    monkeypatch.undo()
+    assert B.load_bundle(out).manifest["files"] == old["files"]
+    assert [p.name for p in tmp_path.iterdir()] == ["bundle"]
+
+
+# --- 2. an episode that lands during the load -----------------------------------------------------
+
+def test_an_episode_written_while_the_folder_loads_is_seen_by_verify(tmp_path, monkeypatch):
+    src = synthetic_episodes(n=4, steps=80)
+    _save(EpisodeSet(src.episodes[:3]), tmp_path)
+    late = EpisodeSet(src.episodes[3:])
+    real, calls = D._read_episode, []
+
+    def reading(path):  # a running collection finishes an episode while training reads the folder
+        calls.append(path)
+        if len(calls) == 2:
+            _save(late, tmp_path)
+        return real(path)
+
+    monkeypatch.setattr(D, "_read_episode", reading)
+    es = EpisodeSet.load(tmp_path)
+    monkeypatch.undo()
+    assert len(es.episodes) == 3 and len(list(tmp_path.glob("*.npz"))) == 4
+    with pytest.raises(DatasetChangedError, match="changed during the run"):
+        es.verify()
+
+
+def test_verify_passes_on_an_unchanged_folder(tmp_path):
+    es = EpisodeSet.load(_save(synthetic_episodes(n=3, steps=60), tmp_path))
+    es.verify()
+
+
+# --- 3. a failed checkpoint or report write keeps the previous file -------------------------------
+
+# Writes past 64 KiB fail with EFBIG, as they would with ENOSPC on a full disk; in a child process,
+# so the limit touches nothing else.
+_FULL_DISK = """
+import resource, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, resource.RLIM_INFINITY))
+"""
+
+_CHECKPOINT = """
+from export.models import Predictor, PredictorConfig
+from export.train import save_checkpoint
+big = Predictor(PredictorConfig(state_dim=19, width=384, token_dim=96))
+try:
+    save_checkpoint(sys.argv[1], {"predictor_19": big}, "new-fp")
+except OSError as exc:
+    print("failed:", exc)
+"""
+
+
+def test_a_failed_checkpoint_write_keeps_the_previous_checkpoint(tmp_path):
+    from export.models import Predictor, PredictorConfig
+    from export.train import load_checkpoint
+
+    ck = tmp_path / "checkpoint.pt"
+    save_checkpoint(ck, {"predictor_19": Predictor(PredictorConfig(state_dim=19, width=16, token_dim=8))}, "good-fp")
+    res = subprocess.run([sys.executable, "-c", _FULL_DISK + _CHECKPOINT, str(ck)], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0 and "failed:" in res.stdout, res.stderr[-2000:]
+    assert load_checkpoint(ck)[1] == "good-fp"
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]  # no temporary left
+
+
+_REPORT = """
+import export.cli_train as T
+from aquawam_edge import cli
+T.save_checkpoint = lambda *a, **k: None  # the report alone is written here
+big = {"predictor_19": {"all": {"predictor": {"velocity_rmse_2s_m_s": 0.1}}, "ratio_to_best_baseline": 1.0,
+                        "losses": [0.5] * 50000}}
+T.train_all = lambda *a, **k: ({}, big)
+cli.main(["train", sys.argv[1], "--out", sys.argv[2], "--report", sys.argv[3], "--scales", "19", "--no-progress"])
+"""
+
+
+def test_a_failed_report_write_keeps_the_previous_report(tmp_path):
+    data = _save(synthetic_episodes(3, 60), tmp_path / "data")
+    report = tmp_path / "report.json"
+    report.write_text('{"old": true}')
+    res = subprocess.run([sys.executable, "-c", _FULL_DISK + _REPORT, str(data), str(tmp_path / "run"), str(report)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode != 0 and "aquawam train:" in res.stderr and "Traceback" not in res.stderr, res.stderr
+    assert json.loads(report.read_text()) == {"old": True}
+    assert not list(tmp_path.glob(".report*"))
+
+
+# --- 4. bad input is one line ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("extra", [["--play-ou", "-1"], ["--seconds-json", "{bad"], ["--seconds-json", "[6]"],
+                                   ["--seconds-json", '{"play_ou": NaN}'], ["--seconds-json", '{"nope": 6}'],
+                                   ["--seconds-scale", "0.01"], ["--seconds-scale", "-1"], ["--limit", "-1"],
+                                   ["--workers", "0"], ["--blind", "1", "--blind-bundle", "nobundle"]])
+def test_collect_refuses_bad_settings_before_anything_is_written(extra, tmp_path, capsys, no_work):
+    _refused(["collect", tmp_path / "c", *extra, "--no-progress"], capsys)
+    assert not (tmp_path / "c").exists()
+
+
+def test_collect_resume_with_other_settings_is_a_message_and_keeps_the_folder(tmp_path, capsys, no_work):
+    (tmp_path / C.SETTINGS_FILE).write_text(json.dumps(C.CollectConfig().settings(), indent=1, sort_keys=True))
+    (tmp_path / FINGERPRINT).write_text("abc\n")
+    assert "other settings" in _refused(["collect", tmp_path, "--seed", "7", "--limit", "0", "--no-progress"], capsys)
+    assert (tmp_path / FINGERPRINT).read_text() == "abc\n"  # refused: the folder is as it was
+
+
+def test_collect_refuses_a_negative_limit(tmp_path, monkeypatch):
+    monkeypatch.setattr(C, "_job", _fake_job)
+    with pytest.raises(ValueError, match="limit"):  # it used to collect all but the last episode
+        C.collect(tmp_path / "c", _ou(2), progress=False, limit=-1)
+    assert not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize("extra", [["--scales", "19,x"], ["--scales", "20"], ["--scales", "19,19"],
+                                   ["--held-out", "0"], ["--held-out", "1"], ["--steps", "0"], ["--lr", "0"],
+                                   ["--batch-size", "0"], ["--estimator-steps", "-1"], ["--seed", "-1"]])
+def test_train_refuses_bad_arguments(extra, trained, tmp_path, capsys, no_work):
+    _refused(["train", trained[1], "--out", tmp_path / "run", *extra, "--no-progress"], capsys)
+    assert not (tmp_path / "run").exists()
+
+
+def test_train_refuses_missing_or_unsplittable_or_too_narrow_data(tmp_path, capsys, no_work):
+    assert "no *.npz episodes" in _refused(["train", tmp_path / "nodata", "--no-progress"], capsys)
+    one = _save(synthetic_episodes(1, 60, L.FULL.dim), tmp_path / "one")
+    assert "need ≥ 2 episodes" in _refused(["train", one, "--no-progress"], capsys)
+    narrow = _save(synthetic_episodes(3, 60, L.VEHICLE.dim), tmp_path / "narrow")
+    assert "19-dim states" in _refused(["train", narrow, "--scales", "19,35", "--no-progress"], capsys)
+
+
+def test_train_stops_with_a_message_when_the_dataset_changes_mid_run(trained, tmp_path, monkeypatch, capsys):
+    import export.cli_train as T
+
+    def changed(*_a, **_k):
+        raise DatasetChangedError("dataset x changed during the run: fingerprint was a…, is now b…")
+
+    monkeypatch.setattr(T, "train_all", changed)
+    assert "changed during the run" in _refused(["train", trained[1], "--out", tmp_path / "run", "--no-progress"],
+                                                capsys)
+    assert not (tmp_path / "run" / "checkpoint.pt").exists()
+
+
+def test_export_refuses_bad_input_before_exporting(trained, tmp_path, capsys):
+    ckpt, data = trained
+    out = tmp_path / "b"
+    assert "no checkpoint at" in _refused(["export", tmp_path / "nockpt.pt", "--out", out], capsys)
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    assert "not a checkpoint" in _refused(["export", tmp_path / "junk.pt", "--out", out], capsys)
+    assert "no *.npz episodes" in _refused(["export", ckpt, "--out", out, "--data", tmp_path / "nodata"], capsys)
+    other = _save(EpisodeSet(EpisodeSet.load(data).episodes[:5]), tmp_path / "other")
+    assert "fingerprint" in _refused(["export", ckpt, "--out", out, "--data", other], capsys)
+    assert "--n-candidates" in _refused(["export", ckpt, "--out", out, "--n-candidates", "-1"], capsys)
+    assert not out.exists()
+
+
+def test_write_bundle_refuses_no_candidates_before_the_graphs(tmp_path, monkeypatch):
+    monkeypatch.setattr(X, "export_predictor", lambda *a, **k: pytest.fail("exported before checking n_candidates"))
+    from export.models import OutcomeConfig, OutcomeHead, Predictor, PredictorConfig
+
+    preds = {S: Predictor(PredictorConfig(state_dim=S, **TINY)) for S in (L.VEHICLE.dim, L.FULL.dim)}
+    with pytest.raises(ValueError, match="n_candidates"):
+        X.write_bundle(tmp_path / "b", preds, VelocityEstimator(EstimatorConfig(**TINY)), OutcomeHead(OutcomeConfig()),
+                       n_candidates=-1)
+
+
+# --- 6. FINGERPRINT names a complete collection only ----------------------------------------------
+
+def _fake_job(args):
+    """A synthetic episode in place of the simulator (collect's bookkeeping is under test)."""
+    _settings, name, kind, trial, out = args
+    e = synthetic_episodes(1, 60, L.FULL.dim, seed=trial).episodes[0]
+    C.write_atomic(Path(out) / f"{name}.npz", {"states": e.states, "commands": e.commands, "kind": kind,
+                                               "closure_steps": e.closure_steps, "closure_held": e.closure_held})
+    return name, len(e.states), len(e.closure_steps)
+
+
+def _ou(n: int) -> C.CollectConfig:
+    return C.CollectConfig(counts={"play_ou": n, "play_scenes": 0, "play_deploy": 0, "play_grasp": 0, "demo": 0},
+                           seconds={"play_ou": 6.0}, seed=3)
+
+
+def test_an_interrupted_extend_leaves_no_stale_fingerprint(tmp_path, monkeypatch):
+    monkeypatch.setattr(C, "_job", _fake_job)
+    first = C.collect(tmp_path, _ou(1), progress=False)
+    assert (tmp_path / FINGERPRINT).read_text().strip() == first["dataset_fingerprint"]
+    part = C.collect(tmp_path, _ou(3), progress=False, extend=True, limit=1)  # stopped: 2 of 3 there
+    assert "dataset_fingerprint" not in part and not (tmp_path / FINGERPRINT).exists()
+    done = C.collect(tmp_path, _ou(3), progress=False, extend=True)
+    assert (tmp_path / FINGERPRINT).read_text().strip() == done["dataset_fingerprint"] \
+        == EpisodeSet.load(tmp_path).fingerprint
+
+
+def test_a_failed_fingerprint_write_leaves_none_not_half_of_one(tmp_path, monkeypatch):
+    monkeypatch.setattr(C, "_job", _fake_job)
+    C.collect(tmp_path, _ou(1), progress=False)
+
+    def full_disk(*_a):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr("aquawam_edge.atomic.os.replace", full_disk)
+    with pytest.raises(OSError):
+        C.collect(tmp_path, _ou(1), progress=False)  # nothing left to collect: only FINGERPRINT is written
+    monkeypatch.undo()
+    assert not (tmp_path / FINGERPRINT).exists() and not list(tmp_path.glob(".FINGERPRINT*"))
+
+
+# --- 7. blind flights on each checkpoint's own split ----------------------------------------------
+
+def _with_blind_flights() -> EpisodeSet:
+    base = synthetic_episodes(n=12, steps=60)
+    return EpisodeSet([replace(e, kind="blind", name=f"blind_{i:05d}") if i >= 2 else e
+                       for i, e in enumerate(base.episodes)], base.settings)
+
+
+def test_blind_flights_are_scored_on_the_checkpoint_s_own_held_out_split(tmp_path, monkeypatch):
+    data = _save(_with_blind_flights(), tmp_path / "data")
+    es = EpisodeSet.load(data)
+    config = dataclasses.asdict(TrainConfig(seed=1))  # `aquawam train --seed 1`, as its report records it
+    trained_on = {e.name for e in es.split(config["held_out_fraction"], config["seed"])[0].episodes}
+    ck = tmp_path / "checkpoint.pt"
+    save_checkpoint(ck, {"estimator": VelocityEstimator(EstimatorConfig(**TINY))}, es.fingerprint,
+                    {"report": {"config": config}})
+    scored = []
+    monkeypatch.setattr(BF, "estimator_report", lambda _m, flights, **_k: scored.append(flights) or {})
+    assert BF.main([str(ck), "--data", str(data), "--json", str(tmp_path / "r.json")]) == 0
+    names = {e.name for e in scored[0].episodes}
+    assert names and not names & trained_on
+    assert names == {e.name for e in held_out(es, config).episodes if e.kind == "blind"}
+    assert json.loads((tmp_path / "r.json").read_text())["checkpoints"][str(ck)]["n_flights"] == len(names)
