@@ -22,6 +22,7 @@ import numpy as np
 
 from aquawam_edge import layout
 from aquawam_edge.budgets import Health, LatencyMonitor
+from aquawam_edge.cli_args import count, positive_float, positive_int, seconds
 from aquawam_edge.errors import AquawamError
 from aquawam_edge.feed import ProgramFeed, goal_key, release
 from aquawam_edge.planner import Observation, Planner, PlannerConfig
@@ -265,40 +266,6 @@ def _point(text: str) -> tuple[float, float, float]:
     return vals
 
 
-def _positive_float(text: str, allow_inf: bool = False) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        x = math.nan
-    if not (x > 0 and (allow_inf or math.isfinite(x))):
-        raise argparse.ArgumentTypeError(f"a positive {'' if allow_inf else 'finite '}number, got {text!r}")
-    return x
-
-
-def _seconds(text: str) -> float:
-    return _positive_float(text, allow_inf=True)
-
-
-def _trial(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        n = -1
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"a trial number (0, 1, …), got {text!r}")
-    return n
-
-
-def _positive_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"a positive whole number, got {text!r}")
-    return n
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", default="udpout:127.0.0.1:14551", help="pymavlink URL of the vehicle")
     p.add_argument("--dvl", default="127.0.0.1:16171", help="A50 DVL HOST:PORT, or 'none'")
@@ -311,13 +278,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     goal.add_argument("--waypoint", type=_point, action="append", help="N,E,D (m); repeat in order")
     goal.add_argument("--task", default=None, help="fly this benchmark task's program (e.g. 'pick red shallow'); "
                       "the vehicle must be the SITL of the same task and trial (`aquawam sitl --task`)")
-    p.add_argument("--trial", type=_trial, default=0, help="trial of --task")
-    p.add_argument("--v-max", type=_positive_float, default=0.25, help="speed cap of the goal velocity (m/s), --waypoint")
-    p.add_argument("--duration", type=_seconds, default=math.inf, help="seconds to fly")
+    p.add_argument("--trial", type=count, default=0, help="trial of --task")
+    p.add_argument("--v-max", type=positive_float, default=0.25, help="speed cap of the goal velocity (m/s), --waypoint")
+    p.add_argument("--duration", type=seconds, default=math.inf, help="seconds to fly")
     p.add_argument("--arm", action="store_true", help="arm and set MANUAL (otherwise the pilot must)")
     p.add_argument("--signing-key", default=None, help="32-byte MAVLink 2 signing key file")
     p.add_argument("--json", type=Path, default=None, help="write latency and counters here")
-    p.add_argument("--shards", type=_positive_int, default=None,
+    p.add_argument("--shards", type=positive_int, default=None,
                    help="cores each imagine() uses: the predictors' batch shards (default: 2 where there are "
                         "2 cores; 1 leaves a core to the autopilot or a simulator on the same computer)")
 
@@ -326,9 +293,8 @@ def run(args: argparse.Namespace) -> int:
     from firmware_bridge.bridge import ARM_TELEMETRY_RATES_HZ, Bridge, BridgeConfig
     from firmware_bridge.commands import CommandConfig
     from firmware_bridge.link import Link, LinkConfig
-    from firmware_bridge.telemetry import DvlClient
-
     from firmware_bridge.errors import BridgeError
+    from firmware_bridge.telemetry import DvlClient
 
     unknown_task: tuple[type[Exception], ...] = ()
     if args.task is not None:  # the simulator's task table, only when a task is flown

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from aquawam_edge.atomic import atomic_write_text
+from aquawam_edge.cli_args import count, nonnegative_float, positive_int
 from aquawam_edge.layout import (COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, FULL, HISTORY, READY_POSE, VEHICLE, H, K,
                                  neutral_command)
 from benchmarks.machine import machine_info, matmul_peak_gflops, predictor_flops
@@ -37,49 +38,25 @@ PARITY_TOL = 1e-3  #: max |onnxruntime − torch| over imagine(), state units, f
 GRAVITY_M_S2 = 9.80665
 
 
-def _count(least: int):
-    """An argparse type: a whole number >= ``least``."""
-    def parse(text: str) -> int:
-        try:
-            n = int(text)
-        except ValueError:
-            n = least - 1
-        if n < least:
-            raise argparse.ArgumentTypeError(f"a whole number >= {least}, got {text!r}")
-        return n
-    parse.__name__ = f"count>={least}"
-    return parse
-
-
-def _gap_ms(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        x = math.nan
-    if not (math.isfinite(x) and x >= 0):
-        raise argparse.ArgumentTypeError(f"a pause in ms >= 0, got {text!r}")
-    return x
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bundle", type=Path, default=None,
                    help="model bundle (default: the shipped one in models/, else a random full-size one in a temp dir)")
-    p.add_argument("--runs", type=_count(1), default=200, help="timed runs per workload and framework (default 200)")
-    p.add_argument("--warmup", type=_count(0), default=20, help="untimed runs first (default 20)")
+    p.add_argument("--runs", type=positive_int, default=200, help="timed runs per workload and framework (default 200)")
+    p.add_argument("--warmup", type=count, default=20, help="untimed runs first (default 20)")
     p.add_argument("--quick", action="store_true", help=f"CI: {QUICK_RUNS} runs, {QUICK_WARMUP} warm-up")
-    p.add_argument("--threads", type=_count(1), default=2,
+    p.add_argument("--threads", type=positive_int, default=2,
                    help="cores each framework gets: torch's threads, onnxruntime's shards (default 2)")
-    p.add_argument("--shards", type=_count(1), default=None,
+    p.add_argument("--shards", type=positive_int, default=None,
                    help="run imagine()'s batch as this many shards on their own threads, one onnxruntime "
                         "intra-op thread each (OnnxPredictor shards; default: --threads); 1 with --threads N "
                         "uses an intra-op pool of N threads instead")
-    p.add_argument("--batches", type=_count(1), nargs="+", default=list(BATCHES), help="imagine() batch sizes")
+    p.add_argument("--batches", type=positive_int, nargs="+", default=list(BATCHES), help="imagine() batch sizes")
     p.add_argument("--no-torch", action="store_true", help="skip the PyTorch eager column")
     p.add_argument("--no-token-split", action="store_true",
                    help="run the predictors as whole graphs (token recomputed in every imagine call)")
-    p.add_argument("--gap-ms", type=_gap_ms, default=2.0,
+    p.add_argument("--gap-ms", type=nonnegative_float, default=2.0,
                    help="untimed pause before each timed call, ms (default 2; see measure())")
-    p.add_argument("--block", type=_count(1), default=1,
+    p.add_argument("--block", type=positive_int, default=1,
                    help="calls of one framework in a row before the other's (default 1: strictly alternating; "
                         "see measure())")
     p.add_argument("--json", type=Path, default=None, help="write the results here")

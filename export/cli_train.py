@@ -12,7 +12,7 @@ import torch
 from aquawam_edge import layout as L
 from aquawam_edge.atomic import atomic_write_text
 from aquawam_edge.errors import AquawamError
-from export.cli_args import count, fraction, positive_float, positive_int
+from aquawam_edge.cli_args import count, fraction, positive_float, positive_int
 from export.dataset import EpisodeSet
 from export.train import TrainConfig, save_checkpoint, train_all
 

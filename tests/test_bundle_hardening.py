@@ -16,38 +16,21 @@ from aquawam_edge import bundle as B
 from aquawam_edge import layout as L
 from aquawam_edge.check_bundle import trust_line
 from aquawam_edge.errors import BundleMismatchError
-
-TINY = dict(width=16, token_dim=4)
+from tests.fakes.tiny_bundle import copy_bundle, read_manifest, write_manifest, write_tiny_bundle
 
 
 @pytest.fixture(scope="module")
 def tiny_bundle(tmp_path_factory) -> Path:
-    torch = pytest.importorskip("torch")
-    from export.models import (EstimatorConfig, OutcomeConfig, OutcomeHead, Predictor, PredictorConfig,
-                               VelocityEstimator)
-    from export.onnx_export import write_bundle
-
-    torch.manual_seed(0)
-    out = tmp_path_factory.mktemp("bundles") / "tiny"
-    preds = {S: Predictor(PredictorConfig(state_dim=S, **TINY)) for S in (L.VEHICLE.dim, L.FULL.dim)}
-    est = VelocityEstimator(EstimatorConfig(head_width=8, **TINY))
-    write_bundle(out, preds, est, OutcomeHead(OutcomeConfig(width=8)), n_candidates=8, fp16=False)
-    return out
+    pytest.importorskip("torch")
+    return write_tiny_bundle(tmp_path_factory.mktemp("bundles") / "tiny")
 
 
 @pytest.fixture()
 def copy(tiny_bundle, tmp_path) -> Path:
-    dst = tmp_path / "b"
-    shutil.copytree(tiny_bundle, dst)
-    return dst
+    return copy_bundle(tiny_bundle, tmp_path)
 
 
-def _manifest(path: Path) -> dict:
-    return json.loads((path / B.MANIFEST).read_text())
-
-
-def _write_manifest(path: Path, m) -> None:
-    (path / B.MANIFEST).write_text(json.dumps(m))
+_manifest, _write_manifest = read_manifest, write_manifest
 
 
 def _rehash(path: Path, name: str) -> None:

@@ -58,7 +58,8 @@ def test_waypoint_argument_is_validated():
 def test_shards_argument_is_a_positive_count_and_reaches_the_predictors(tmp_path):
     import argparse
 
-    from aquawam_edge.run_cli import _positive_int, add_arguments
+    from aquawam_edge.cli_args import positive_int as _positive_int
+    from aquawam_edge.run_cli import add_arguments
 
     assert _positive_int("2") == 2
     for bad in ("0", "-1", "two"):

@@ -11,23 +11,13 @@ from aquawam_edge.layout import COMMAND_HIGH, COMMAND_LOW, FULL, H, K
 from aquawam_edge.planner import PlannerConfig
 from aquawam_edge.sessions import SessionConfig
 from fakes.runtime_fakes import ToyWorld, rest_state
-
-TINY = dict(width=16, token_dim=4)
+from fakes.tiny_bundle import write_tiny_bundle
 
 
 @pytest.fixture(scope="module")
 def bundle_dir(tmp_path_factory) -> Path:
-    torch = pytest.importorskip("torch")
-    from export.models import (EstimatorConfig, OutcomeConfig, OutcomeHead, Predictor, PredictorConfig,
-                               VelocityEstimator)
-    from export.onnx_export import write_bundle
-
-    torch.manual_seed(0)
-    out = tmp_path_factory.mktemp("bundles") / "tiny"
-    preds = {S: Predictor(PredictorConfig(state_dim=S, **TINY)) for S in (19, 35)}
-    write_bundle(out, preds, VelocityEstimator(EstimatorConfig(head_width=8, **TINY)),
-                 OutcomeHead(OutcomeConfig(width=8)), n_candidates=8, fp16=False)
-    return out
+    pytest.importorskip("torch")
+    return write_tiny_bundle(tmp_path_factory.mktemp("bundles") / "tiny")
 
 
 def test_planner_runs_on_the_bundle_networks(bundle_dir):

@@ -1,0 +1,56 @@
+"""argparse value types shared by the `aquawam` commands (run, bench, collect, train, export): a bad
+number stops at the parser with one line naming the option, before anything connects, is timed,
+simulated or trained. Standard library only (the runtime's CLI uses it)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+
+def _int(text: str, low: int, what: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = low - 1
+    if n < low:
+        raise argparse.ArgumentTypeError(f"{what}, got {text!r}")
+    return n
+
+
+def positive_int(text: str) -> int:
+    return _int(text, 1, "a positive whole number")
+
+
+def count(text: str) -> int:
+    """A whole number ≥ 0 (episodes, steps where 0 means 'the default', seeds)."""
+    return _int(text, 0, "a whole number ≥ 0")
+
+
+def _float(text: str, ok, what: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        x = math.nan
+    if not ok(x):
+        raise argparse.ArgumentTypeError(f"{what}, got {text!r}")
+    return x
+
+
+def positive_float(text: str) -> float:
+    return _float(text, lambda x: x > 0 and math.isfinite(x), "a positive finite number")
+
+
+def fraction(text: str) -> float:
+    """A number strictly between 0 and 1 (a held-out fraction: both parts need an episode)."""
+    return _float(text, lambda x: 0.0 < x < 1.0, "a fraction strictly between 0 and 1")
+
+
+def seconds(text: str) -> float:
+    """A positive duration in s; ``inf`` allowed (fly until done)."""
+    return _float(text, lambda x: x > 0, "a positive number of seconds (inf: no limit)")
+
+
+def nonnegative_float(text: str) -> float:
+    """A finite number ≥ 0 (a pause)."""
+    return _float(text, lambda x: math.isfinite(x) and x >= 0, "a finite number ≥ 0")
