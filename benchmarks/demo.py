@@ -112,7 +112,7 @@ def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, l
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from aquawam_edge.run_cli import _positive_int
+    from aquawam_edge.cli_args import positive_int
 
     p.add_argument("--bundle", default=str(ROOT / "models" / "aquawam-v1"))
     p.add_argument("--goto", default="goto charge station", help="goto task flown over MAVLink")
@@ -121,7 +121,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=float, default=None,
                    help="wall seconds per flight at most (default: the trial's episode length, 180 s)")
     p.add_argument("--out", type=Path, default=Path("out") / "demo")
-    p.add_argument("--shards", type=_positive_int, default=None,
+    p.add_argument("--shards", type=positive_int, default=None,
                    help="cores each imagine() uses: the predictors' batch shards (default: 2 where there are two)")
 
 
