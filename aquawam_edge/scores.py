@@ -129,7 +129,11 @@ def J_pulse(states: np.ndarray, config: PulseScoreConfig = PulseScoreConfig(),
     heading frame of the hull (x forward, y lateral, z vertical), rotated gripper → body by R_bg:
     App. B takes e "with x and y horizontal as in the judge", and the judge's ±0.7 cm window is
     lateral in the vehicle's heading frame, so Q's tight y axis is the hull's lateral axis at each
-    predicted step (roll and pitch are not in the state: the hull is assumed level). Returns (B,).
+    predicted step, read in the body frame (the hull is held level). Taking it in the level frame
+    of the present roll and pitch instead, as App. B's wording would have it, grasped 461 of the 480
+    trials against 467 (`aquawam eval --policy aquawam --tasks grasping`, 2026-12-15, lost 11 and
+    gained 5, p = 0.21; most losses on cubes pressed at a tilt, where the jaws close in the body
+    frame), so the body frame stays. Returns (B,).
     """
     c = config
     n = c.n_end
