@@ -34,12 +34,11 @@ from typing import Any, Callable, Protocol
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from aquawam_edge.layout import (COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, HISTORY, JOINT_TARGETS, K, THRUSTERS,
-                                 VEHICLE, neutral_command)
+from aquawam_edge.layout import COMMAND_DIM, HISTORY, JOINT_TARGETS, K, THRUSTERS, VEHICLE, neutral_command
 from firmware_bridge import arm_wire
 from firmware_bridge import telemetry as T
 from firmware_bridge.commands import CommandConfig, CommandEncoder, CommandMode, thruster_passthrough_params
-from firmware_bridge.failsafe import Action, CompanionFailsafe, FailsafeConfig, FailsafeState
+from firmware_bridge.failsafe import Action, CompanionFailsafe, FailsafeConfig, FailsafeState, commands_ok
 from firmware_bridge.link import Link
 
 _NAN3 = (math.nan,) * 3
@@ -425,11 +424,10 @@ class Bridge:
             fresh, degraded, events = bool(plan.fresh), bool(plan.degraded), tuple(str(e) for e in plan.events)
         except (AttributeError, TypeError, ValueError):  # not a Plan, ragged or non-numeric commands
             c = None
-        if c is None or c.ndim != 2 or c.shape[1] != COMMAND_DIM or not 1 <= c.shape[0] <= self.config.steps_per_plan:
+        n_max = self.config.steps_per_plan
+        shaped = c is not None and c.ndim == 2 and c.shape[1] == COMMAND_DIM and 1 <= c.shape[0] <= n_max
+        if not (shaped and commands_ok(c)):  # §11 item 8: a bad step rejects the plan whole, not step by step
             self._reject_plan()
-            return
-        if not (np.isfinite(c).all() and (c >= COMMAND_LOW - 1e-6).all() and (c <= COMMAND_HIGH + 1e-6).all()):
-            self._reject_plan()  # §11 item 8: rejected whole, not one step at a time
             return
         if fresh or self._plan_id == 0:
             self._plan_id += 1

@@ -28,6 +28,13 @@ import numpy as np
 from aquawam_edge.layout import COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, THRUSTERS, neutral_command
 
 
+def commands_ok(commands: np.ndarray) -> bool:
+    """Every command finite and within the command layout's bounds (float32 rounding allowed): what
+    may be sent (§11 item 8). One step (13,) or a whole plan (n, 13)."""
+    c = np.asarray(commands, dtype=np.float32)
+    return bool(np.isfinite(c).all() and (c >= COMMAND_LOW - 1e-6).all() and (c <= COMMAND_HIGH + 1e-6).all())
+
+
 class FailsafeState(str, enum.Enum):
     WAITING = "waiting"  #: no plan yet
     ACTIVE = "active"
@@ -96,8 +103,7 @@ class CompanionFailsafe:
         rejects that plan whole (:meth:`reject`).
         """
         c = np.asarray(command, dtype=np.float32).reshape(-1)
-        ok = c.shape == (COMMAND_DIM,) and bool(np.all(np.isfinite(c)))
-        ok = ok and bool(np.all(c >= COMMAND_LOW - 1e-6) and np.all(c <= COMMAND_HIGH + 1e-6))
+        ok = c.shape == (COMMAND_DIM,) and commands_ok(c)
         now = self._clock()
         fresh_id = self._plan_id is None or plan_id > self._plan_id
         same_live = plan_id == self._plan_id and now - self._plan_t < self.config.plan_timeout_s
