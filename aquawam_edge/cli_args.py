@@ -54,3 +54,16 @@ def seconds(text: str) -> float:
 def nonnegative_float(text: str) -> float:
     """A finite number ≥ 0 (a pause)."""
     return _float(text, lambda x: math.isfinite(x) and x >= 0, "a finite number ≥ 0")
+
+
+def host_port(text: str, what: str) -> tuple[str, int]:
+    """``HOST:PORT`` (``:PORT`` means 127.0.0.1) → ``(host, port)``; ValueError naming the option
+    ``what`` otherwise (a port outside 1–65535 included)."""
+    host, _, port = text.rpartition(":")
+    try:
+        n = int(port)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 65535:
+        raise ValueError(f"{what}: expected HOST:PORT (port 1–65535), found {text!r}")
+    return host or "127.0.0.1", n

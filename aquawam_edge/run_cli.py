@@ -22,7 +22,7 @@ import numpy as np
 
 from aquawam_edge import layout
 from aquawam_edge.budgets import Health, LatencyMonitor
-from aquawam_edge.cli_args import count, positive_float, positive_int, seconds
+from aquawam_edge.cli_args import count, host_port, positive_float, positive_int, seconds
 from aquawam_edge.errors import AquawamError
 from aquawam_edge.feed import ProgramFeed, goal_key, release
 from aquawam_edge.planner import Observation, Planner, PlannerConfig
@@ -292,8 +292,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from firmware_bridge.bridge import ARM_TELEMETRY_RATES_HZ, Bridge, BridgeConfig
     from firmware_bridge.commands import CommandConfig
-    from firmware_bridge.link import Link, LinkConfig
     from firmware_bridge.errors import BridgeError
+    from firmware_bridge.link import Link, LinkConfig
     from firmware_bridge.telemetry import DvlClient
 
     unknown_task: tuple[type[Exception], ...] = ()
@@ -344,11 +344,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _host_port(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(":")
     try:
-        n = int(port)
-    except ValueError:
-        n = 0
-    if not 1 <= n <= 65535:
-        raise SystemExit(f"--dvl: expected HOST:PORT (port 1–65535) or 'none', got {text!r}")
-    return host or "127.0.0.1", n
+        return host_port(text, "--dvl")
+    except ValueError as exc:
+        raise SystemExit(f"{exc} (or 'none')") from None

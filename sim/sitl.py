@@ -16,6 +16,7 @@ import math
 import signal
 import socket
 
+from aquawam_edge.cli_args import host_port
 from sim.ardusub_emulator import EmulatorConfig
 from firmware_bridge.camera_stream import CAMERA_PORT
 from sim.sitl_server import Sitl, SitlConfig, SigningKeyFileError, load_key_file
@@ -24,16 +25,9 @@ log = logging.getLogger("aquawam.sitl")
 
 
 def _host_port(text: str) -> tuple[str, int]:
-    """``--gcs HOST:PORT`` (``:PORT`` means 127.0.0.1) → ``(host, port)``; anything else is a
-    ValueError, which :func:`run` reports in one line (exit 2), not a traceback."""
-    host, _, port = text.rpartition(":")
-    try:
-        n = int(port)
-    except ValueError:
-        n = -1
-    if not 1 <= n <= 65535:
-        raise ValueError(f"--gcs expected HOST:PORT with a port in [1, 65535], found {text!r}")
-    return host or "127.0.0.1", n
+    """``--gcs HOST:PORT``; anything else is a ValueError, which :func:`run` reports in one line
+    (exit 2), not a traceback."""
+    return host_port(text, "--gcs")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
