@@ -38,7 +38,7 @@ from firmware_bridge.camera_stream import CameraSender
 from sim.dvl_server import DvlServer
 from sim.cameras import Water
 from sim.env import AquaEnv, EnvConfig, EpisodeSpec
-from sim.mavlink_transport import MavlinkCodec, UdpEndpoint, local_host_for, resolve_ipv4
+from sim.mavlink_transport import MavlinkCodec, UdpEndpoint, local_host_for
 from sim.sitl_vehicle import EnvTelemetry
 
 _CONTROL = frozenset({"RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL"})
@@ -171,10 +171,9 @@ class Sitl:
         codec = lambda: MavlinkCodec(c.emulator.sysid, c.emulator.compid, signing_key=c.signing_key)  # noqa: E731
         self.companion = UdpEndpoint("companion", codec(), bind=c.companion_bind)
         self.endpoints.append(self.companion)
-        if c.gcs_peer:
-            peer = resolve_ipv4(c.gcs_peer)
-            bind = (local_host_for(peer[0], c.companion_bind[0]), 0)
-            self.gcs = UdpEndpoint("gcs", codec(), bind=bind, peer=peer)
+        if c.gcs_peer:  # the endpoint resolves the peer's name itself
+            bind = (local_host_for(c.gcs_peer[0], c.companion_bind[0]), 0)
+            self.gcs = UdpEndpoint("gcs", codec(), bind=bind, peer=c.gcs_peer)
             self.endpoints.append(self.gcs)
         if c.tlog_path is not None:  # what a ground station on the GCS port sees, and what it sent
             from sim.sitl_tlog import TlogWriter
