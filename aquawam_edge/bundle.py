@@ -16,13 +16,14 @@ import numpy as np
 from aquawam_edge import layout as L
 from aquawam_edge.errors import BundleError, BundleMismatchError, ThreadPoolConflictError
 from aquawam_edge.protobuf import fields
+from aquawam_edge.validation import InputBounds
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 MIN_OPSET = 17  #: oldest ai.onnx opset the export may use (issue 4)
-#: How far a candidate command may lie outside COMMAND_LOW/COMMAND_HIGH (float32 rounding; the
-#: planner's own output check allows the same, validation.InputBounds.command_tol).
-COMMAND_TOL = 1e-3
+#: How far a candidate command may lie outside COMMAND_LOW/COMMAND_HIGH: as far as the planner's
+#: own input check lets a command be (float32 rounding).
+COMMAND_TOL = InputBounds().command_tol
 #: Roles (and state widths) a bundle must hold for the runtime to plan, estimate and grasp.
 REQUIRED = (("predictor", L.VEHICLE.dim), ("predictor", L.FULL.dim), ("estimator", L.VEHICLE.dim),
             ("outcome", L.FULL.dim), ("candidates", None))
