@@ -10,8 +10,8 @@ import torch
 from aquawam_edge import layout as L
 from aquawam_edge.bundle import load_bundle
 from aquawam_edge.check_bundle import trust_line
-from aquawam_edge.errors import AquawamError
 from aquawam_edge.cli_args import count, positive_int
+from aquawam_edge.errors import AquawamError
 from export.dataset import DatasetChangedError, EpisodeSet, make_windows
 from export.onnx_export import check_out_dir, write_bundle
 from export.train import held_out, load_checkpoint

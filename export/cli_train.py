@@ -11,8 +11,8 @@ import torch
 
 from aquawam_edge import layout as L
 from aquawam_edge.atomic import atomic_write_text
-from aquawam_edge.errors import AquawamError
 from aquawam_edge.cli_args import count, fraction, positive_float, positive_int
+from aquawam_edge.errors import AquawamError
 from export.dataset import EpisodeSet
 from export.train import TrainConfig, save_checkpoint, train_all
 

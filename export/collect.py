@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from aquawam_edge.atomic import atomic_write, atomic_write_text
-from aquawam_edge.errors import AquawamError
 from aquawam_edge.cli_args import count, positive_float, positive_int
+from aquawam_edge.errors import AquawamError
 from export.dataset import EpisodeSet
 
 #: first benchmark trial of each kind (the evaluation uses 0–39; these ranges never meet it)
