@@ -4,8 +4,9 @@ PyTorch eager, interleaved in one process (issue 5 item 6, DESIGN.md §12).
 Workloads: a two-round cruise decision (2 × 128 candidates, S = 19), a pulse decision (101 candidates,
 S = 35, the outcome head on the chosen future), and imagine() alone at B = 1 … 1024. Each is run
 ``--warmup`` times, then ``--runs`` times with onnxruntime and torch alternating (call by call, or in
-blocks of ``--block`` calls; their order swapped every block); p50/p95/p99/max are over the timed runs (time.perf_counter). The fp32 matmul peak is
-measured first, before any session exists, and again after the last workload; the higher of the two
+blocks of ``--block`` calls; their order swapped every block); p50/p95/p99/max are over the timed runs
+(time.perf_counter). The fp32 matmul peak is measured first, before the runtime's sessions exist,
+and again after the last workload; the higher of the two
 is the peak the FLOP rates are a fraction of (this host's speed drifts over a run's minutes, and the
 higher peak gives the lower, safer fraction). The predictor's FLOPs are counted from its weight shapes.
 A printed table and, with ``--json``, a file; times are never judged here, only ``--guard`` (the
