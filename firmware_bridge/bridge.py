@@ -17,13 +17,17 @@ which the K-tick cadence restarts. Timing contract:
   → neutral; a further 1 s → nothing, so ArduSub's own pilot-input failsafe acts; non-neutral
   only when armed in an allowed mode; the companion HEARTBEAT at 2 Hz in every state;
 - failsafe transitions, the source's DEGRADED flag and its events, and the DVL client's drops and
-  reconnections go out as STATUSTEXT; while the DVL is not connected its velocity is invalid.
+  reconnections go out as STATUSTEXT; while the DVL is not connected its velocity is invalid;
+- ``thrusters`` mode borrows SERVO1..8_FUNCTION (RCIN passthrough); :meth:`Bridge.close` (also
+  ``with Bridge(...)``) leaves the thrusters neutral and gives the values read at prepare() back,
+  within ``restore_timeout_s``, listing any it could not in ``params_not_restored``.
 Neutral is thrusters only: the arm's aux outputs hold their last targets (the gripper does not
 open on a failsafe). No sim, MuJoCo or torch here.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -37,10 +41,18 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from aquawam_edge.layout import COMMAND_DIM, HISTORY, JOINT_TARGETS, K, THRUSTERS, VEHICLE, neutral_command
 from firmware_bridge import arm_wire
 from firmware_bridge import telemetry as T
-from firmware_bridge.commands import CommandConfig, CommandEncoder, CommandMode, thruster_passthrough_params
+from firmware_bridge.commands import (
+    CommandConfig,
+    CommandEncoder,
+    CommandMode,
+    motor_params,
+    thruster_passthrough_params,
+)
 from firmware_bridge.failsafe import Action, CompanionFailsafe, FailsafeConfig, FailsafeState, commands_ok
 from firmware_bridge.link import Link
+from firmware_bridge.params import BorrowedParams, set_param
 
+log = logging.getLogger(__name__)
 _NAN3 = (math.nan,) * 3
 _NAN5 = (math.nan,) * 5
 #: Telemetry a source that flies the arm asks for on top of BridgeConfig's defaults: the joint
@@ -193,7 +205,8 @@ class DecisionWorker:
 
 @dataclass(frozen=True)
 class BridgeConfig:
-    """``telemetry_rates_hz``: (MAVLink message id, Hz) requested at :meth:`Bridge.prepare`."""
+    """``telemetry_rates_hz``: (MAVLink message id, Hz) requested at :meth:`Bridge.prepare`;
+    ``restore_timeout_s``: the most :meth:`Bridge.close` waits to give borrowed parameters back."""
 
     period_s: float = 0.1
     steps_per_plan: int = K
@@ -208,6 +221,7 @@ class BridgeConfig:
         (mavlink2.MAVLINK_MSG_ID_DISTANCE_SENSOR, 5.0),
     )
     log_len: int = 20_000
+    restore_timeout_s: float = 3.0
 
     def __post_init__(self) -> None:
         if not 0 < self.decision_wait_s < self.period_s:
@@ -215,6 +229,8 @@ class BridgeConfig:
                              f"found {self.decision_wait_s}")
         if self.steps_per_plan < 1 or self.max_age_s <= 0:
             raise ValueError(f"steps_per_plan ≥ 1 and max_age_s > 0, found {self.steps_per_plan}, {self.max_age_s}")
+        if not self.restore_timeout_s > 0:
+            raise ValueError(f"restore_timeout_s must be > 0, found {self.restore_timeout_s}")
 
 
 @dataclass(frozen=True)
@@ -266,17 +282,26 @@ class Bridge:
         self.log: deque[SentRecord] = deque(maxlen=config.log_len)
         self._history: deque[np.ndarray] = deque(maxlen=HISTORY)
         self.tick_starts: deque[float] = deque(maxlen=config.log_len)
+        self._borrowed = BorrowedParams(link, self.encoder)
+        self._routed = False  # prepare() began routing the thrusters: close() owes neutral and the params
+        self._closed = False
 
     # --- set-up (only what is asked) ------------------------------------------------------------
     def prepare(self, arm: bool = False, mode: str | None = None) -> Any:
-        """Wait for ArduSub, request the telemetry rates, route thrusters (``thrusters`` mode),
+        """Wait for ArduSub, request the telemetry rates, route thrusters (``thrusters`` mode:
+        each SERVOn_FUNCTION read, then set to RCINn; :meth:`close` gives the read values back),
         then set ``mode`` and arm only if asked. Returns the vehicle's HEARTBEAT."""
         hb = self.link.wait_heartbeat()
         for msg_id, rate in self.config.telemetry_rates_hz:
             self.link.request_message_interval(msg_id, rate)
         if self.config.command.mode is CommandMode.THRUSTERS:
+            self._routed = True
+            stock = dict(motor_params())
+            unread = len(self._borrowed.unread)
             for name, value in thruster_passthrough_params():
-                self.set_param(name, value)
+                self._borrowed.borrow(name, value, stock[name])
+            for name in self._borrowed.unread[unread:]:
+                self._text(f"{name} unread, restores stock", mavlink2.MAV_SEVERITY_WARNING)
         if mode is not None:
             self.link.set_mode(mode)
         if arm:
@@ -289,16 +314,18 @@ class Bridge:
         return hb
 
     def set_param(self, name: str, value: float) -> Any:
-        """PARAM_SET and wait for the PARAM_VALUE that echoes it."""
-        self.link.send(self.encoder.param_set(name, value))
+        """PARAM_SET and wait for the PARAM_VALUE that echoes it (not given back at close)."""
+        return set_param(self.link, self.encoder, name, value)
 
-        def echo(m: Any) -> bool:
-            if m.get_type() != "PARAM_VALUE":
-                return False
-            pid = m.param_id if isinstance(m.param_id, str) else bytes(m.param_id).decode("ascii", "replace")
-            return pid.rstrip("\x00") == name
+    @property
+    def params_unread(self) -> tuple[str, ...]:
+        """Borrowed parameters whose present value could not be read: close() gives the stock value."""
+        return tuple(self._borrowed.unread)
 
-        return self.link.wait_for(echo, self.link.config.command_timeout_s, f"PARAM_VALUE {name}")
+    @property
+    def params_not_restored(self) -> tuple[str, ...]:
+        """Borrowed parameters close() could not give back (no echo with the saved value in time)."""
+        return self._borrowed.not_restored
 
     # --- the state -------------------------------------------------------------------------------
     def receive(self) -> None:
@@ -377,9 +404,7 @@ class Bridge:
             self._send_joints(d.command, now)
             self._last_cmd = d.command.copy()
         elif d.action is Action.NEUTRAL:
-            for m in self.encoder.neutral():
-                self.link.send(m)
-            self._last_cmd = np.concatenate([self._neutral[THRUSTERS], self._last_cmd[JOINT_TARGETS]])
+            self._send_neutral()
         self._report()
         if self.failsafe.heartbeat_due():
             self.link.send_heartbeat()
@@ -464,6 +489,12 @@ class Bridge:
             self.failsafe.plan(cmd, self._plan_id)
             self._exhausted = True
 
+    def _send_neutral(self) -> None:
+        """Thrusters neutral; the joints hold their last targets."""
+        for m in self.encoder.neutral():
+            self.link.send(m)
+        self._last_cmd = np.concatenate([self._neutral[THRUSTERS], self._last_cmd[JOINT_TARGETS]])
+
     def _send_joints(self, command: np.ndarray, now: float) -> None:
         j = command[JOINT_TARGETS]
         if self._joints_sent is None or np.any(np.abs(j - self._joints_sent) > 1e-4) \
@@ -503,10 +534,35 @@ class Bridge:
                 time.sleep(next_t - now)
 
     def close(self) -> None:
+        """Stop deciding; if prepare() routed the thrusters, leave them neutral, then give the
+        borrowed SERVOn_FUNCTIONs back (each confirmed by its echo, at most ``restore_timeout_s``;
+        the rest in :attr:`params_not_restored`, never an exception); close the DVL and the link.
+        A second call does nothing."""
+        if self._closed:
+            return
+        self._closed = True
         self.worker.close()
-        if self.dvl is not None:
-            self.dvl.close()
-        self.link.close()
+        try:
+            if self._routed:
+                try:  # neutral first: once the mixer has the thrusters back, channels 1..8 are pilot input
+                    self._send_neutral()
+                except Exception as exc:  # noqa: BLE001 — a dead link must not stop the give-back or the close
+                    log.warning("neutral at close failed: %s: %s", type(exc).__name__, exc)
+                if self._borrowed.give_back(self.config.restore_timeout_s):
+                    try:
+                        self._text(f"not restored: {len(self.params_not_restored)} params", mavlink2.MAV_SEVERITY_WARNING)
+                    except Exception:  # noqa: BLE001 — best effort on a link that already failed
+                        pass
+        finally:
+            if self.dvl is not None:
+                self.dvl.close()
+            self.link.close()
+
+    def __enter__(self) -> "Bridge":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def _ned_to_body(att: T.AttitudeReading, v_ned: tuple[float, float, float]) -> np.ndarray:

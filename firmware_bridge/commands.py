@@ -150,6 +150,12 @@ class CommandEncoder:
             for out, p in zip(A.ARM_SERVO_OUTPUTS, pwm)
         ]
 
+    def param_request_read(self, name: str) -> mavlink2.MAVLink_message:
+        """PARAM_REQUEST_READ by name (param_index -1: ArduSub then looks the name up)."""
+        return mavlink2.MAVLink_param_request_read_message(
+            self.config.target_system, self.config.target_component, name.encode(), -1
+        )
+
     def param_set(self, name: str, value: float) -> mavlink2.MAVLink_message:
         ptype = mavlink2.MAV_PARAM_TYPE_INT16 if float(value).is_integer() else mavlink2.MAV_PARAM_TYPE_REAL32
         return mavlink2.MAVLink_param_set_message(

@@ -277,11 +277,11 @@ class ArduSubEmulator:
     def param(self, name: str) -> float:
         return self._params[name].value
 
-    def _param_value_msg(self, name: str) -> Message:
+    def _param_value_msg(self, name: str, index: int | None = None) -> Message:
+        """PARAM_VALUE of ``name``; ``index`` the param_index to report (default: its own)."""
         p = self._params[name]
-        return mavlink2.MAVLink_param_value_message(
-            name.encode(), float(p.value), p.ptype, len(self._param_names), self._param_names.index(name)
-        )
+        index = self._param_names.index(name) if index is None else index
+        return mavlink2.MAVLink_param_value_message(name.encode(), float(p.value), p.ptype, len(self._param_names), index)
 
     # --- time and outputs ----------------------------------------------------------------------
     def time_boot_ms(self) -> int:
@@ -356,8 +356,7 @@ class ArduSubEmulator:
                 return [self._param_value_msg(n) for n in self._param_names]
         elif kind == "PARAM_REQUEST_READ":
             if msg.target_system in (0, self.config.sysid):
-                name = self._param_by(msg.param_id, msg.param_index)
-                return [self._param_value_msg(name)] if name else []
+                return self._param_read(msg)
         elif kind == "PARAM_SET":
             if msg.target_system in (0, self.config.sysid):
                 return self._param_set(msg)
@@ -389,17 +388,27 @@ class ArduSubEmulator:
         # so a companion that sends overrides and no HEARTBEAT still meets the GCS failsafe.
         self._last_pilot_s = now
 
-    def _param_by(self, raw_id: bytes | str, index: int) -> str | None:
+    def _param_named(self, raw_id: bytes | str) -> str | None:
         name = raw_id.decode(errors="replace") if isinstance(raw_id, bytes) else str(raw_id)
         name = name.rstrip("\x00")
-        if name in self._params:
-            return name
-        if name == "" or index >= 0:
-            return self._param_names[index] if 0 <= index < len(self._param_names) else None
-        return None
+        return name if name in self._params else None
+
+    def _param_read(self, msg: Message) -> list[Message]:
+        """PARAM_REQUEST_READ as ArduPilot's ``GCS_MAVLINK::param_io_timer``: param_index -1 reads by
+        name, any other index by index alone (the name is then ignored; a negative one is an index
+        no parameter has); one PARAM_VALUE whose param_index echoes the request's (PARAM_VALUE's
+        field is uint16: -1 goes out as 65535), nothing for an unknown parameter."""
+        index = int(msg.param_index)
+        if index == -1:
+            name = self._param_named(msg.param_id)
+        else:
+            name = self._param_names[index] if 0 <= index < len(self._param_names) else None
+        if name is None:
+            return []
+        return [self._param_value_msg(name, index & 0xFFFF)]
 
     def _param_set(self, msg: Message) -> list[Message]:
-        name = self._param_by(msg.param_id, -1)
+        name = self._param_named(msg.param_id)
         if name is None:
             return []  # ArduPilot stays silent for unknown parameters
         p = self._params[name]

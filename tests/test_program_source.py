@@ -188,15 +188,15 @@ src = build_program_source(sys.argv[2], task, 0)
 with make_sitl(task=task, episode=None, record_truth=True) as sitl:
     bridge = inline(make_bridge(sitl, src, command=CommandConfig(mode="thrusters"),
                                 telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ))
+    ls = Lockstep(sitl, bridge)
     try:
-        ls = Lockstep(sitl, bridge)
         ls.call(lambda: bridge.prepare(arm=True, mode="MANUAL"))
         ls.run(sitl.spec.episode_s, until=lambda: src.done)
         sent = np.array([r.command[:8] for r in bridge.log if r.command is not None])
         applied = np.array([r.thrusters for r in sitl.trace])[: len(sent)]
         verdict = get_judge("official")(sitl.spec, sitl.recorded_trajectory())
     finally:
-        bridge.close()
+        ls.call(bridge.close)  # the SITL serves while the bridge gives the thrusters back to the mixer
 print(json.dumps({"done": src.done, "advances": src.advances, "success": verdict.success, "details": verdict.details,
                   "t_s": sitl.clock(), "sync_misses": ls.sync_misses, "events": src.planner.events,
                   "replans": bridge.replans,

@@ -19,8 +19,8 @@ def test_bridge_flies_the_sitl_to_a_waypoint(mode):
     with make_sitl() as sitl:
         pilot = GotoPilot(WAYPOINT)
         bridge = make_bridge(sitl, pilot, command=CommandConfig(mode=mode))
+        ls = Lockstep(sitl, bridge)
         try:
-            ls = Lockstep(sitl, bridge)
             ls.call(lambda: bridge.prepare(arm=True, mode="MANUAL"))
             assert sitl.emulator.armed
 
@@ -37,7 +37,9 @@ def test_bridge_flies_the_sitl_to_a_waypoint(mode):
             moved = [r for r in sitl.trace if np.any(r.thrusters != 0)]
             assert moved and all(r.armed for r in moved)
         finally:
-            bridge.close()
+            ls.call(bridge.close)  # served: thrusters mode gives SERVO1..8_FUNCTION back to the mixer
+        assert [sitl.emulator.param(f"SERVO{n}_FUNCTION") for n in range(1, 9)] == list(range(33, 41))
+        assert bridge.params_not_restored == ()
 
 
 def test_decision_input_carries_state_and_10hz_history_in_the_runtime_layout():
