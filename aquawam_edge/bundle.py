@@ -18,7 +18,8 @@ from aquawam_edge.errors import BundleError, BundleMismatchError, ThreadPoolConf
 from aquawam_edge.protobuf import fields
 from aquawam_edge.validation import InputBounds
 
-FORMAT_VERSION = 1
+#: 2: every graph's batch dynamic (the estimator's and the amortized head's were fixed at 1).
+FORMAT_VERSION = 2
 MANIFEST = "manifest.json"
 MIN_OPSET = 17  #: oldest ai.onnx opset the export may use (issue 4)
 #: How far a candidate command may lie outside COMMAND_LOW/COMMAND_HIGH: as far as the planner's
@@ -38,10 +39,10 @@ def io_contract(role: str, state_dim: int | None) -> tuple[dict, dict] | None:
     return {
         "predictor": ({"state": [1, S], "history": [1, L.HISTORY, S + C], "actions": ["B", L.H, C]},
                       {"states": ["B", L.H, S]}),
-        "estimator": ({"history": [1, L.HISTORY, L.VEHICLE.dim + C]}, {"velocity": [1, 3], "sigma": [1, 3]}),
+        "estimator": ({"history": ["B", L.HISTORY, L.VEHICLE.dim + C]}, {"velocity": ["B", 3], "sigma": ["B", 3]}),
         "outcome": ({"state": ["B", L.FULL.dim]}, {"p_hold": ["B"]}),
-        "amortized_policy": ({"state": [1, S], "history": [1, L.HISTORY, S + C], "goal": [1, 3]},
-                             {"commands": [1, L.K, C]}),
+        "amortized_policy": ({"state": ["B", S], "history": ["B", L.HISTORY, S + C], "goal": ["B", 3]},
+                             {"commands": ["B", L.K, C]}),
     }.get(role)
 
 
@@ -169,7 +170,11 @@ def _check_contract(manifest: dict) -> list[str]:
 
 
 def _check_entry(name: str, entry: dict) -> list[str]:
-    """Type errors in one ``files`` entry, each naming its field: the checks after it compare and hash them."""
+    """Type errors in one ``files`` entry, each naming its field: the checks after it compare and hash them.
+    The name must be a file of the bundle folder itself: a path ("../x", "/x", "a/b") would load a file
+    that the bundle does not hold."""
+    if not name or name in (".", "..") or "/" in name or "\\" in name or "\0" in name or name == MANIFEST:
+        return [f"files[{name!r}]: expected the name of a file in the bundle folder, found a path"]
     diffs = []
     for key in ("sha256", "role", "dtype"):
         if not isinstance(entry.get(key), str):

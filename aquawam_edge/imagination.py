@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import NotReadyError
+from .errors import BundleError, NotReadyError
 from .graph_split import split_at_history
 from .layout import COMMAND_DIM, FULL, HISTORY, VEHICLE, H, K
 from .sessions import ManagedSession, SessionConfig, create_session
@@ -258,10 +258,11 @@ def token_split_sessions(model: bytes, config: SessionConfig, name: str) -> Toke
 
 
 class OnnxEstimator:
-    """estimate(𝓗^v_t) → (v̂_t, σ_t): graph input history [1,16,32], outputs velocity [1,3], sigma [1,3]."""
+    """estimate(𝓗^v_t) → (v̂_t, σ_t): graph input history [B,16,32], outputs velocity [B,3], sigma [B,3];
+    one history per decision."""
 
     def __init__(self, session: ManagedSession) -> None:
-        session.expect({"history": (1, HISTORY, ESTIMATOR_HISTORY_DIM)}, {"velocity": (1, 3), "sigma": (1, 3)})
+        session.expect({"history": (None, HISTORY, ESTIMATOR_HISTORY_DIM)}, {"velocity": (None, 3), "sigma": (None, 3)})
         self.session = session
         self._history = np.zeros((1, HISTORY, ESTIMATOR_HISTORY_DIM), np.float32)
         self._index = {n: i for i, n in enumerate(session.output_names)}
@@ -271,6 +272,26 @@ class OnnxEstimator:
         self._history[0] = history_vehicle
         outs = self.session.run({"history": self._history})
         return outs[self._index["velocity"]][0].copy(), outs[self._index["sigma"]][0].copy()
+
+
+class OnnxActionHead:
+    """The amortized action head ("w/o imagination", amortized.py): graph inputs state [B,S], history
+    [B,16,S+13], goal [B,3] (body m/s), output commands [B,K,13]; SI units; one row per decision."""
+
+    def __init__(self, session: ManagedSession, state_dim: int) -> None:
+        s = state_dim
+        session.expect({"state": (None, s), "history": (None, HISTORY, s + COMMAND_DIM), "goal": (None, 3)},
+                       {"commands": (None, K, COMMAND_DIM)})
+        self.session, self.state_dim = session, s
+        self._feeds = {"state": np.zeros((1, s), np.float32),
+                       "history": np.zeros((1, HISTORY, s + COMMAND_DIM), np.float32),
+                       "goal": np.zeros((1, 3), np.float32)}
+
+    def act(self, state: np.ndarray, history: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """state (S,), history (16, S+13), goal (3,) → commands (K, 13)."""
+        f = self._feeds
+        f["state"][0], f["history"][0], f["goal"][0] = state, history, goal
+        return self.session.run(f)[0][0]
 
 
 class OnnxOutcome:
@@ -298,6 +319,8 @@ class Networks:
     outcome: OnnxOutcome
     library: np.ndarray
     trust: TrustConfig
+    #: The amortized action heads by state width, when the bundle has them (an ablation bundle).
+    amortized: dict[int, OnnxActionHead] | None = None
 
     def planner(self, config: PlannerConfig | None = None) -> Planner:
         """Algorithm 1 over these networks, with ``config`` (default PlannerConfig()) but the bundle's
@@ -306,6 +329,17 @@ class Networks:
 
         cfg = replace(config or PlannerConfig(), trust=self.trust)
         return Planner(self.vehicle, self.full, self.library, self.estimator, self.outcome, cfg)
+
+    def amortized_planner(self, config: PlannerConfig | None = None):
+        """The "w/o imagination" ablation (amortized.AmortizedPlanner) over this bundle's action heads,
+        estimator and outcome head, with the bundle's trust as in :meth:`planner`."""
+        from .amortized import AmortizedPlanner
+        from .planner import PlannerConfig
+
+        if not self.amortized:
+            raise BundleError("this bundle has no amortized_policy graphs (train with --amortized, then export)")
+        return AmortizedPlanner(self.amortized, self.estimator, self.outcome,
+                                replace(config or PlannerConfig(), trust=self.trust))
 
 
 def trust_from_manifest(manifest: dict) -> TrustConfig:
@@ -340,7 +374,10 @@ def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_ba
                 pred.use_token_split(split, config.warmup_runs, free)
         return pred
 
+    heads = {f.state_dim: OnnxActionHead(make("amortized_policy", f.state_dim, 1), f.state_dim)
+             for f in bundle.files.values() if f.role == "amortized_policy" and f.dtype == "float32"}
     return Networks(predictor(VEHICLE.dim, warmup_batch), predictor(FULL.dim, 101),
                     OnnxEstimator(make("estimator", VEHICLE.dim, 1)),
                     OnnxOutcome(make("outcome", FULL.dim, K)),
-                    np.asarray(bundle.candidates, np.float32), trust_from_manifest(bundle.manifest))
+                    np.asarray(bundle.candidates, np.float32), trust_from_manifest(bundle.manifest),
+                    heads or None)

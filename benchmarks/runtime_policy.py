@@ -1,18 +1,27 @@
 """The on-vehicle runtime as a benchmark policy: `aquawam eval --policy aquawam`
-(:class:`export.runtime_policy.RuntimePolicy`, the planner in the loop in one process). Ablations
-with their own bundles register as ``aquawam-<variant>`` when the bundle folder
-``models/aquawam-v1-<variant>`` exists.
+(:class:`export.runtime_policy.RuntimePolicy`, the planner in the loop in one process), and the
+ablations of Table 4 under their own names, each on its own bundle: ``aquawam-<variant>`` flies
+``AQUAWAM_BUNDLE`` when set, else ``models/aquawam-v1-<variant>`` (models/README.md "Ablations" says
+how each is made). ``aquawam-amortized`` flies the bundle's amortized action heads in place of
+imagination (aquawam_edge.amortized); the others plan as ``aquawam`` does, on their variant's networks.
 """
 
 from __future__ import annotations
+
+import os
 
 from export.runtime_policy import DEFAULT_BUNDLE, ROOT, RuntimePolicy, _networks  # noqa: F401
 from sim.policies import register
 
 ABLATIONS = ("noplay", "notoken", "amortized")
 
+
+def ablation_bundle(variant: str) -> str:
+    """The bundle ``aquawam-<variant>`` flies: AQUAWAM_BUNDLE, else models/aquawam-v1-<variant>."""
+    return os.environ.get("AQUAWAM_BUNDLE") or str(ROOT / "models" / f"aquawam-v1-{variant}")
+
+
 register("aquawam", RuntimePolicy)
 for _variant in ABLATIONS:
-    _path = ROOT / "models" / f"aquawam-v1-{_variant}"
-    if _path.exists():
-        register(f"aquawam-{_variant}", lambda p=_path: RuntimePolicy(p))
+    register(f"aquawam-{_variant}",
+             lambda v=_variant: RuntimePolicy(ablation_bundle(v), amortized=v == "amortized"))

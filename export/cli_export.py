@@ -68,7 +68,7 @@ def _run(args: argparse.Namespace) -> int:
         except ValueError as exc:  # too little held-out flight to calibrate on: say so, keep the defaults
             print(f"aquawam export: trust not calibrated: {exc}")
     preds = {S: models[f"predictor_{S}"] for S in (L.VEHICLE.dim, L.FULL.dim)}
-    amo = next((m for n, m in models.items() if n.startswith("amortized_")), None)
+    amo = {m.config.state_dim: m for n, m in models.items() if n.startswith("amortized_")}
     try:
         manifest = write_bundle(args.out, preds, models["estimator"], models["outcome"], amortized=amo,
                                 episodes=episodes, recorded=recorded, fp16=not args.no_fp16,

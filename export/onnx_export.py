@@ -72,11 +72,31 @@ def _export(module: torch.nn.Module, args: tuple, path: Path, inputs: list[str],
         torch.onnx.export(module, args, str(path), input_names=inputs, output_names=outputs,
                           dynamic_axes=dynamic, opset_version=opset, dynamo=False)
     model = onnx.load(str(path))
+    _stamp_shapes(model, metadata)
     del model.metadata_props[:]
     for key, value in metadata.items():
         model.metadata_props.add(key=key, value=value)
     onnx.checker.check_model(model)
     onnx.save(model, str(path))
+
+
+def _stamp_shapes(model: onnx.ModelProto, metadata: dict[str, str]) -> None:
+    """Declare the graph's inputs and outputs with the contract's shapes (``metadata``'s ``inputs`` /
+    ``outputs``, from bundle.io_contract): the tracer leaves some dims it could have known symbolic
+    (the predictor's state width came out as "Concatstates_dim_2")."""
+    for key, values in (("inputs", model.graph.input), ("outputs", model.graph.output)):
+        shapes = json.loads(metadata.get(key, "{}"))
+        for v in values:
+            if v.name not in shapes:
+                continue
+            dims = v.type.tensor_type.shape.dim
+            if len(dims) != len(shapes[v.name]):
+                raise ValueError(f"{v.name}: traced rank {len(dims)}, the contract's {shapes[v.name]}")
+            for d, want in zip(dims, shapes[v.name]):
+                if isinstance(want, int):
+                    d.dim_value = want
+                else:
+                    d.dim_param = want
 
 
 def _session(path: Path) -> ort.InferenceSession:
@@ -162,19 +182,19 @@ def export_predictor(model: Predictor, path: Path, *, fp16: bool = False, record
 
 def export_estimator(model: VelocityEstimator, path: Path, *, recorded: Windows | None = None,
                      opset: int = OPSET, seed: int = 0) -> float:
-    """estimator graph history [1,16,32] → velocity [1,3], sigma [1,3] (m/s); one history per
-    decision, so the batch is fixed at 1 (the runtime checks it)."""
+    """estimator graph history [B,16,32] → velocity [B,3], sigma [B,3] (m/s). The runtime asks one
+    history per decision; a batch serves offline uses (calibration, scoring blind flights)."""
     rng = np.random.default_rng(seed)
-    hist = _random_history(model, 1, L.VEHICLE.dim, rng)
+    hist = _random_history(model, 2, L.VEHICLE.dim, rng)
     meta = {**B.contract_metadata("estimator", L.VEHICLE.dim, "float32"), **velocity_scale(model)}
-    _export(model, (torch.from_numpy(hist),), path, ["history"], ["velocity", "sigma"], {}, meta, opset)
-    blind = _random_history(model, 1, L.VEHICLE.dim, rng)
+    _export(model, (torch.from_numpy(hist),), path, ["history"], ["velocity", "sigma"],
+            {"history": {0: "B"}, "velocity": {0: "B"}, "sigma": {0: "B"}}, meta, opset)
+    blind = _random_history(model, 5, L.VEHICLE.dim, rng)
     blind[..., L.StateLayout.velocity] = np.nan  # the DVL is gone: the graph must not care
-    cases = [hist, blind]
+    cases = [hist[:1], hist, blind]
     if recorded is not None and len(recorded):  # vehicle block + commands, from either scale
         h = recorded.take(slice(0, 8)).history
-        h = np.concatenate([h[..., : L.VEHICLE.dim], h[..., -L.COMMAND_DIM :]], axis=2)
-        cases += [h[i : i + 1] for i in range(len(h))]
+        cases.append(np.concatenate([h[..., : L.VEHICLE.dim], h[..., -L.COMMAND_DIM :]], axis=2))
     return max(_check(path.name, max_abs_error(path, model, {"history": h}), PARITY_TOL) for h in cases)
 
 
@@ -201,13 +221,20 @@ def export_outcome(model: OutcomeHead, path: Path, *, recorded: Windows | None =
 
 
 def export_amortized(model: AmortizedPolicy, path: Path, *, opset: int = OPSET, seed: int = 0) -> float:
-    """amortized_policy graph (state [1,S], history [1,16,S+13], goal [1,3]) → commands [1,5,13]."""
+    """amortized_policy graph (state [B,S], history [B,16,S+13], goal [B,3]) → commands [B,5,13]."""
     rng = np.random.default_rng(seed)
     S = model.config.state_dim
-    args = (_random_state(model, 1, rng), _random_history(model, 1, S, rng), rng.normal(size=(1, 3)).astype(np.float32))
-    _export(model, tuple(map(torch.from_numpy, args)), path, ["state", "history", "goal"], ["commands"], {},
-            B.contract_metadata("amortized_policy", S, "float32"), opset)
-    return _check(path.name, max_abs_error(path, model, dict(zip(["state", "history", "goal"], args))), PARITY_TOL)
+    names = ["state", "history", "goal"]
+
+    def case(n: int) -> tuple:
+        return (_random_state(model, n, rng), _random_history(model, n, S, rng),
+                (0.2 * rng.standard_normal((n, 3))).astype(np.float32))
+
+    args = case(2)
+    _export(model, tuple(map(torch.from_numpy, args)), path, names, ["commands"],
+            {n: {0: "B"} for n in [*names, "commands"]}, B.contract_metadata("amortized_policy", S, "float32"), opset)
+    return max(_check(path.name, max_abs_error(path, model, dict(zip(names, c))), PARITY_TOL)
+               for c in (tuple(a[:1] for a in args), args, case(5)))
 
 
 def ou_snippets(n: int, seed: int = 0, horizon: int = L.H, theta: float = 0.25, sigma: float = 0.3) -> np.ndarray:
@@ -237,17 +264,22 @@ def play_snippets(es: EpisodeSet, n: int, seed: int = 0, horizon: int = L.H) -> 
     return out
 
 
-def code_revision() -> str:
+def code_revision(root: str | Path | None = None) -> str:
+    """The commit the code was exported from, ``+dirty`` when tracked files differ from it (the bundle
+    then came from code no commit holds); "unknown" outside a git checkout."""
+    cwd = Path(root) if root is not None else Path(__file__).parent
     try:
-        res = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
-                             text=True, timeout=10)
+        res = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10)
+        if res.returncode != 0 or not res.stdout.strip():
+            return "unknown"
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=cwd, capture_output=True, timeout=30)
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-    return res.stdout.strip() if res.returncode == 0 and res.stdout.strip() else "unknown"
+    return res.stdout.strip() + ("+dirty" if dirty.returncode == 1 else "")
 
 
 def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimator: VelocityEstimator,
-                 outcome: OutcomeHead, *, amortized: AmortizedPolicy | None = None,
+                 outcome: OutcomeHead, *, amortized: dict[int, AmortizedPolicy] | AmortizedPolicy | None = None,
                  episodes: EpisodeSet | None = None, recorded: dict[int, Windows] | None = None,
                  fp16: bool = True, n_candidates: int = 256, seed: int = 0, opset: int = OPSET,
                  fingerprint: str | None = None, inference_form: bool = True, trust: dict | None = None) -> dict:
@@ -256,13 +288,17 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
     ``out_dir`` must be new or an existing bundle (``check_out_dir``); a failed export leaves the old
     bundle as it was.
 
-    predictors: {19: …, 35: …}; recorded: windows per state width for the parity check;
+    predictors: {19: …, 35: …}; amortized: the "w/o imagination" heads by state width (or one head),
+    as ``amortized_S.onnx``; recorded: windows per state width for the parity check;
     episodes: the play snippets' source; fingerprint: the training data's (default: episodes');
     inference_form: the fp32 predictors in the inference form (export_predictor); trust: the trust
     statistic's calibration (export.trust_calibration), written as the manifest's ``trust``.
     """
     if n_candidates < 1:  # checked before the graphs, which take the time
         raise ValueError(f"n_candidates must be ≥ 1, got {n_candidates}")
+    if isinstance(amortized, AmortizedPolicy):
+        amortized = {amortized.config.state_dim: amortized}
+    amortized = amortized or {}
     out_dir = check_out_dir(out_dir)
     recorded = recorded or {}
     out_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -293,10 +329,11 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
             export_estimator(estimator, tmp / "estimator.onnx", recorded=recorded.get(L.VEHICLE.dim), opset=opset), opset)
         add("outcome.onnx", "outcome", L.FULL.dim, "float32",
             export_outcome(outcome, tmp / "outcome.onnx", recorded=recorded.get(L.FULL.dim), opset=opset), opset)
-        if amortized is not None:
-            name = f"amortized_{amortized.config.state_dim}.onnx"
-            add(name, "amortized_policy", amortized.config.state_dim, "float32",
-                export_amortized(amortized, tmp / name, opset=opset), opset)
+        for S, head in sorted(amortized.items()):
+            if head.config.state_dim != S:
+                raise ValueError(f"amortized head under key {S} has state_dim {head.config.state_dim}")
+            name = f"amortized_{S}.onnx"
+            add(name, "amortized_policy", S, "float32", export_amortized(head, tmp / name, opset=opset), opset)
         cand = play_snippets(episodes, n_candidates, seed) if episodes is not None else ou_snippets(n_candidates, seed)
         np.savez(tmp / "candidates.npz", candidates=cand)
         add("candidates.npz", "candidates", None, "float32", None, None)

@@ -34,10 +34,10 @@ def random_bundle(out_dir: str | Path, *, seed: int = 0, width: int = 384, token
     est.set_normalization(stats[L.VEHICLE.dim])
     out = OutcomeHead(OutcomeConfig())
     out.set_normalization(stats[L.FULL.dim])
-    amo = None
-    if amortized:
-        amo = AmortizedPolicy(AmortizedConfig(width=width, token_dim=token_dim))
-        amo.set_normalization(stats[L.VEHICLE.dim])
+    amo = {}
+    for S in stats if amortized else ():
+        amo[S] = AmortizedPolicy(AmortizedConfig(state_dim=S, width=width, token_dim=token_dim))
+        amo[S].set_normalization(stats[S])
     return write_bundle(out_dir, preds, est, out, amortized=amo, fp16=fp16, seed=seed)
 
 

@@ -47,16 +47,20 @@ class RuntimePolicy:
 
     name = "aquawam"
 
-    def __init__(self, bundle: str | os.PathLike | None = None, config: PlannerConfig | None = None) -> None:
+    def __init__(self, bundle: str | os.PathLike | None = None, config: PlannerConfig | None = None,
+                 amortized: bool = False) -> None:
+        """amortized: fly the bundle's amortized action heads instead of imagining (the "w/o
+        imagination" ablation, aquawam_edge.amortized; the bundle must have them)."""
         self.bundle = str(bundle or os.environ.get("AQUAWAM_BUNDLE", DEFAULT_BUNDLE))
         self.base_config = config or PlannerConfig()
+        self.amortized = amortized
 
     def reset(self, spec: TrialSpec, env) -> None:
         nets = _networks(self.bundle)
         first = spec.subgoals[0]
-        # Networks.planner: with the bundle's own trust statistic
-        self.planner = nets.planner(replace(self.base_config,
-                                            score=replace(self.base_config.score, v_max_m_s=first.rule.v_max_m_s)))
+        # Networks.planner / amortized_planner: with the bundle's own trust statistic
+        config = replace(self.base_config, score=replace(self.base_config.score, v_max_m_s=first.rule.v_max_m_s))
+        self.planner = nets.amortized_planner(config) if self.amortized else nets.planner(config)
         self.feed = ProgramFeed(self.planner, has_object=env.layout.has_arm)
 
     @property

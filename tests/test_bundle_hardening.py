@@ -128,8 +128,8 @@ def _set(*path_and_value):
     (lambda m: [1, 2], "manifest.json: expected a JSON object, found list"),
     (lambda m: 3, "manifest.json: expected a JSON object, found int"),
     (lambda m: None, "manifest.json: expected a JSON object, found NoneType"),
-    (_set("format_version", "1"), "format_version: expected 1, found '1'"),
-    (_set("format_version", True), "format_version: expected 1, found True"),
+    (_set("format_version", str(B.FORMAT_VERSION)), f"format_version: expected {B.FORMAT_VERSION}, found '{B.FORMAT_VERSION}'"),
+    (_set("format_version", True), f"format_version: expected {B.FORMAT_VERSION}, found True"),
     (_set("layouts", [1]), "layouts: expected an object with 'vehicle' and 'full', found list"),
     (_set("layouts", "vehicle", "channels", 5), "state layout 'vehicle' channels: expected a list of 19, found 5"),
     (_set("command_layout", "channels", {"a": 1}), "command layout channels: expected a list of 13, found {'a': 1}"),
@@ -148,6 +148,22 @@ def test_a_malformed_manifest_is_refused_naming_the_field(copy, edit, named, cap
     assert named in _refused(copy)
     assert _check_bundle(copy) == 1 and named in capsys.readouterr().err
     assert _check_bundle(copy, "--json") == 1 and named in "\n".join(json.loads(capsys.readouterr().out)["differences"])
+
+
+@pytest.mark.parametrize("name", ["../outcome.onnx", "{abs}", "sub/outcome.onnx", "..", "manifest.json"])
+def test_a_file_named_outside_the_bundle_folder_is_refused(copy, tmp_path, name):
+    """The outcome graph moved out of the folder (valid, with its hash) and named by a path to it."""
+    outside = tmp_path / "outcome.onnx"
+    shutil.move(copy / "outcome.onnx", outside)
+    (copy / "sub").mkdir()
+    shutil.copy(outside, copy / "sub" / "outcome.onnx")
+    name = name.format(abs=str(outside))
+    m = _manifest(copy)
+    m["files"][name] = m["files"].pop("outcome.onnx")
+    _write_manifest(copy, m)
+    msg = _refused(copy)
+    assert f"files[{name!r}]: expected the name of a file in the bundle folder, found a path" in msg
+    assert "expected a float32 outcome (state_dim 35), found none" in msg
 
 
 def test_an_opset_mismatch_shows_the_types(copy):

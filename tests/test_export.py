@@ -49,6 +49,9 @@ def test_predictor_parity_on_random_and_recorded_inputs(S, tmp_path):
     assert [(i.name, i.shape) for i in sess.get_inputs()] == [
         ("state", [1, S]), ("history", [1, L.HISTORY, S + 13]), ("actions", ["B", L.H, 13])]
     assert [(o.name, o.shape) for o in sess.get_outputs()] == [("states", ["B", L.H, S])]
+    # the file itself declares the contract's shape (the tracer left the state width symbolic)
+    dims = onnx.load(str(path)).graph.output[0].type.tensor_type.shape.dim
+    assert [d.dim_param or d.dim_value for d in dims] == ["B", L.H, S]
     for b in (1, 64):  # dynamic batch
         a = X.random_actions(b, np.random.default_rng(b))
         out = sess.run(None, {"state": recorded.state[:1], "history": recorded.history[:1], "actions": a})[0]
@@ -94,12 +97,17 @@ def test_estimator_graph_handles_nan_velocity(tmp_path):
     est.set_normalization(NormStats.from_episodes(synthetic_episodes(2, 60, 19)))
     assert X.export_estimator(est.eval(), tmp_path / "e.onnx") <= X.PARITY_TOL
     sess = _check_session(str(tmp_path / "e.onnx"))
-    h = np.random.default_rng(0).normal(size=(1, L.HISTORY, 32)).astype(np.float32)
+    h = np.random.default_rng(0).normal(size=(4, L.HISTORY, 32)).astype(np.float32)
     h[..., :3] = np.nan
     h[..., L.StateLayout.altitude] = np.nan  # bottom lock lost: the DVL gives neither
     v, s = sess.run(["velocity", "sigma"], {"history": h})
-    assert v.shape == (1, 3) and s.shape == (1, 3) and np.isfinite(v).all() and (s >= 0).all()
-    assert [i.shape for i in sess.get_inputs()] == [[1, L.HISTORY, 32]]
+    assert v.shape == (4, 3) and s.shape == (4, 3) and np.isfinite(v).all() and (s >= 0).all()
+    # the batch is dynamic, and each row is its own history's estimate
+    assert [i.shape for i in sess.get_inputs()] == [["B", L.HISTORY, 32]]
+    assert [o.shape for o in sess.get_outputs()] == [["B", 3], ["B", 3]]
+    v1, s1 = sess.run(["velocity", "sigma"], {"history": h[2:3]})
+    np.testing.assert_allclose(v1[0], v[2], atol=1e-6)
+    np.testing.assert_allclose(s1[0], s[2], atol=1e-6)
     meta = sess.get_modelmeta().custom_metadata_map
     assert json.loads(meta["velocity_std_m_s"]) == pytest.approx(est.state_std[:3].tolist())
     assert json.loads(meta["masked_channels"]) == ["velocity_x_m_s", "velocity_y_m_s", "velocity_z_m_s", "altitude_m"]
@@ -130,7 +138,8 @@ def test_random_bundle_round_trips(tmp_path):
     b = B.load_bundle(tmp_path / "rb")
     assert set(b.files) == set(m["files"]) and m["dataset_fingerprint"] is None
     rev = m["code_revision"]
-    assert rev == "unknown" or (len(rev) == 40 and int(rev, 16) >= 0)
+    commit = rev.removesuffix("+dirty")  # a working tree with changes says so (test below)
+    assert rev == "unknown" or (len(commit) == 40 and int(commit, 16) >= 0)
 
 
 def _save(es, folder) -> None:
@@ -176,7 +185,7 @@ def test_ablation_graphs_keep_the_contract(tmp_path):
     amo = AmortizedPolicy(AmortizedConfig(**TINY)).eval()
     assert X.export_amortized(amo, tmp_path / "a.onnx") <= X.PARITY_TOL
     sess = _check_session(str(tmp_path / "a.onnx"))
-    assert [o.shape for o in sess.get_outputs()] == [[1, L.K, 13]]
+    assert [o.shape for o in sess.get_outputs()] == [["B", L.K, 13]]
 
 
 @pytest.mark.slow
@@ -185,3 +194,23 @@ def test_full_size_random_bundle_passes_check_bundle(tmp_path):
     assert cli.main(["check-bundle", str(tmp_path / "full")]) == 0
     assert {"predictor_19_fp16.onnx", "predictor_35_fp16.onnx"} <= set(m["files"])
     assert all(p["max_error"] <= p["tolerance"] for p in m["parity"].values())
+
+
+def test_code_revision_names_the_commit_and_says_when_the_tree_differs(tmp_path):
+    import subprocess
+
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,
+                       capture_output=True)
+
+    assert X.code_revision(tmp_path) == "unknown"  # not a checkout
+    git("init", "-q")
+    (tmp_path / "a.py").write_text("x = 1\n")
+    git("add", "a.py")
+    git("commit", "-q", "-m", "a")
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
+    assert X.code_revision(tmp_path) == head
+    (tmp_path / "b.py").write_text("untracked, not part of the code\n")
+    assert X.code_revision(tmp_path) == head
+    (tmp_path / "a.py").write_text("x = 2\n")
+    assert X.code_revision(tmp_path) == head + "+dirty"

@@ -54,8 +54,8 @@ def tiny_estimator() -> tuple[bytes, np.ndarray]:
              helper.make_node("MatMul", ["hm", "W"], ["velocity"]),
              helper.make_node("Mul", ["velocity", "zero"], ["vz"]),
              helper.make_node("Add", ["vz", "floor"], ["sigma"])]
-    ins = [helper.make_tensor_value_info("history", f, [1, 16, 32])]
-    outs = [helper.make_tensor_value_info("velocity", f, [1, 3]), helper.make_tensor_value_info("sigma", f, [1, 3])]
+    ins = [helper.make_tensor_value_info("history", f, ["B", 16, 32])]
+    outs = [helper.make_tensor_value_info("velocity", f, ["B", 3]), helper.make_tensor_value_info("sigma", f, ["B", 3])]
     return _model(nodes, ins, outs, {"W": w, "zero": np.zeros(1, np.float32), "floor": np.full(1, 0.01, np.float32)}), w
 
 
