@@ -302,14 +302,19 @@ class AmortizedPolicy(Normalised):
         self.config = config
         n_hist = config.state_dim + L.COMMAND_DIM
         self.encoder = HistoryEncoder(n_hist, config.width, config.token_dim, config.dropout)
-        n_in = config.state_dim + config.token_dim + config.goal_dim
+        n_in = config.state_dim + config.token_dim + 2 * config.goal_dim
         self.net = mlp(n_in, config.width, config.k * L.COMMAND_DIM, config.dropout)
         self.register_buffer("low", torch.as_tensor(L.COMMAND_LOW))
         self.register_buffer("high", torch.as_tensor(L.COMMAND_HIGH))
 
     def forward(self, state: torch.Tensor, history: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         d = self.encoder(self.norm_history(history))
-        x = torch.cat([self.norm_state(state), d, goal], dim=1)
+        # The goal in the velocity's own units, and as the error to the present velocity: raw m/s beside
+        # normalised channels and the history's commands (which predict the next ones well), the head
+        # learned to ignore it (its commands did not change with the goal).
+        v = L.StateLayout.velocity
+        sv = self.state_std[v]
+        x = torch.cat([self.norm_state(state), d, goal / sv, (goal - state[:, v]) / sv], dim=1)
         u = torch.tanh(self.net(x)).reshape(-1, self.config.k, L.COMMAND_DIM)
         return self.low + (u + 1.0) * 0.5 * (self.high - self.low)
 

@@ -103,6 +103,32 @@ def test_outcome_and_amortized_heads_bounds():
     assert bool((a >= torch.from_numpy(L.COMMAND_LOW)).all() and (a <= torch.from_numpy(L.COMMAND_HIGH)).all())
 
 
+def test_the_amortized_head_reads_its_goal_in_the_velocitys_units():
+    """Velocity in other units (its std, mean, the state's and history's velocity and the goal all
+    scaled by c): the same commands. With the goal raw, as before, the head saw c·g and learned to
+    ignore a goal that lived on another scale than every other input."""
+    torch.manual_seed(0)
+    a = AmortizedPolicy(AmortizedConfig(**TINY)).eval()
+    with torch.no_grad():
+        a.state_std.uniform_(0.5, 2.0)
+        a.state_mean.normal_()
+    b = AmortizedPolicy(AmortizedConfig(**TINY)).eval()
+    b.load_state_dict(a.state_dict())
+    c, v = 7.0, L.StateLayout.velocity
+    with torch.no_grad():
+        b.state_std[v] *= c
+        b.state_mean[v] *= c
+    state, hist, goal = torch.randn(4, 19), torch.randn(4, L.HISTORY, 32), 0.1 * torch.randn(4, 3)
+    state2, hist2 = state.clone(), hist.clone()
+    state2[:, v] *= c
+    hist2[:, :, v] *= c
+    with torch.no_grad():
+        want, got = a(state, hist, goal), b(state2, hist2, c * goal)
+        other = a(state, hist, -goal)
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
+    assert float((other - want).abs().max()) > 1e-3  # and the goal does enter
+
+
 @pytest.mark.parametrize("bad", [dict(state_dim=20), dict(width=0), dict(dropout=1.0), dict(horizon=21)])
 def test_config_validation(bad):
     with pytest.raises(ValueError):
