@@ -5,7 +5,9 @@ Workloads: a two-round cruise decision (2 × 128 candidates, S = 19), a pulse de
 S = 35, the outcome head on the chosen future), and imagine() alone at B = 1 … 1024. Each is run
 ``--warmup`` times, then ``--runs`` times with onnxruntime and torch alternating (call by call, or in
 blocks of ``--block`` calls; their order swapped every block); p50/p95/p99/max are over the timed runs
-(time.perf_counter). The fp32 matmul peak is measured first, before the runtime's sessions exist,
+(time.perf_counter). The ratio comes from these interleaved runs; the decisions and imagine at
+B = 128 are then timed again with onnxruntime alone (``alone`` in the JSON), as on a vehicle, where no
+second framework's weights go through the caches between two decisions. The fp32 matmul peak is measured first, before the runtime's sessions exist,
 and again after the last workload; the higher of the two
 is the peak the FLOP rates are a fraction of (this host's speed drifts over a run's minutes, and the
 higher peak gives the lower, safer fraction). The predictor's FLOPs are counted from its weight shapes.
@@ -34,6 +36,8 @@ from benchmarks.machine import machine_info, matmul_peak_gflops, predictor_flops
 
 ROOT = Path(__file__).resolve().parents[1]
 BATCHES = (1, 32, 128, 256, 512, 1024)
+#: Workloads also timed with onnxruntime alone (no torch call between its calls, as on a vehicle).
+ALONE = ("cruise_decision", "pulse_decision", "imagine_b128")
 QUICK_RUNS, QUICK_WARMUP = 20, 3
 PARITY_TOL = 1e-3  #: max |onnxruntime − torch| over imagine(), state units, for the torch column to count
 GRAVITY_M_S2 = 9.80665
@@ -260,12 +264,21 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             if name == "cruise_decision":
                 entry["candidates"] = 2 * ort_planner.config.cruise.n_candidates
             results[name] = entry
+        for name in ALONE if twins else ():
+            print(f"bench [alone] {name}", file=sys.stderr, flush=True)
+            entry = results[name]
+            entry["alone"] = stats(*measure({"onnxruntime": workloads[name][0]}, runs, warmup, args.gap_ms * 1e-3)[
+                "onnxruntime"])
+            if "gflop" in entry:
+                entry["alone"]["gflops"] = entry["gflop"] / (entry["alone"]["p50_ms"] * 1e-3)
         machine["load_average_1min_end"] = machine_info().get("load_average_1min")
         peak_end = matmul_peak_gflops(args.threads, reps=3 if args.quick else 5)
         top = max(peak["peak"], peak_end["peak"])
         for entry in results.values():
             if "gflops" in entry:
                 entry["peak_fraction"] = entry["gflops"] / top
+            if "gflops" in (entry.get("alone") or {}):
+                entry["alone"]["peak_fraction"] = entry["alone"]["gflops"] / top
         b128 = results["imagine_b128"]
         guard_ok = b128["torch_eager_p50_ms"] is None or b128["p50_ms"] <= b128["torch_eager_p50_ms"]
         return {
@@ -324,6 +337,14 @@ def table(doc: dict) -> str:
         lines.append(f"{name:<17}{e['p50_ms']:>8.2f}{e['p95_ms']:>8.2f}{e['p99_ms']:>8.2f}{e['max_ms']:>8.2f}"
                      f"{e['cpu_p50_ms']:>9.2f}{_f(e['torch_eager_p50_ms']):>11}{_f(e['torch_eager_cpu_p50_ms']):>11}"
                      f"{_f(e['speedup_vs_torch']):>10}{_f(e.get('gflops'), '{:.0f}'):>9}")
+    alone = {n: e["alone"] for n, e in doc["workloads"].items() if e.get("alone")}
+    if alone:
+        lines += ["", "onnxruntime alone (the same runs with no torch call between them, as on a vehicle):"]
+        for name, a in alone.items():
+            rate = (f", {a['gflops']:.0f} GFLOP/s = {100 * a['peak_fraction']:.0f} % of peak"
+                    if "peak_fraction" in a else "")
+            lines.append(f"{name:<17}{a['p50_ms']:>8.2f}{a['p95_ms']:>8.2f}{a['p99_ms']:>8.2f}{a['max_ms']:>8.2f}"
+                         f"{a['cpu_p50_ms']:>9.2f}{rate}")
     lines.append("")
     lines.append(f"guard ({doc['guard']['rule']}): {'ok' if doc['guard']['ok'] else 'FAILED'}")
     return "\n".join(lines)

@@ -54,6 +54,12 @@ def test_bench_json_has_every_workload_with_finite_percentiles(bench):
         assert e["runs"] >= 10
     assert doc["workloads"]["pulse_decision"]["candidates"] == 101
     assert doc["workloads"]["cruise_decision"]["candidates"] == 256
+    for name in ("cruise_decision", "pulse_decision", "imagine_b128"):  # timed again without torch between
+        a = doc["workloads"][name]["alone"]
+        assert a["runs"] == doc["workloads"][name]["runs"] and a["p50_ms"] <= a["p99_ms"] <= a["max_ms"]
+        assert all(_finite_positive(a[k]) for k in ("p50_ms", "p99_ms", "max_ms"))
+    assert 0 < doc["workloads"]["imagine_b128"]["alone"]["peak_fraction"] < 10
+    assert "alone" not in doc["workloads"]["imagine_b32"]
 
 
 def test_bench_json_records_peak_flops_machine_providers_and_threads(bench):
@@ -74,7 +80,7 @@ def test_bench_json_records_peak_flops_machine_providers_and_threads(bench):
 
 def test_bench_prints_a_table_of_the_workloads(bench):
     _, stdout = bench
-    for name in DECISIONS + ("imagine_b128", "matmul peak", "guard"):
+    for name in DECISIONS + ("imagine_b128", "matmul peak", "guard", "onnxruntime alone"):
         assert name in stdout
 
 
