@@ -65,8 +65,10 @@ class BorrowedParams:
 
     def borrow(self, name: str, value: float, stock: float) -> None:
         """Read ``name``, then set it to ``value`` (PARAM_SET, echo awaited: LinkTimeoutError
-        if none). A failed read falls back to ``stock`` (listed in ``unread``); a parameter that
-        already holds ``value`` is left alone and never given back."""
+        if none). A failed read falls back to ``stock`` (listed in ``unread``). A parameter that
+        already holds ``value`` is not set again, and ``stock`` is what is given back (also listed in
+        ``unread``): the value the companion borrows is no vehicle's own setting, but what a companion
+        before this one left when it died without giving it back."""
         try:
             present = read_param(self.link, self.encoder, name)
         except LinkTimeoutError:
@@ -74,6 +76,12 @@ class BorrowedParams:
             self.unread.append(name)
             log.warning("%s could not be read; close() will restore the stock value %g", name, stock)
         if same_value(present, value):
+            if name not in self.saved and not same_value(stock, value):
+                self.saved[name] = stock
+                if name not in self.unread:
+                    self.unread.append(name)
+                log.warning("%s already holds %g (left by an earlier companion?); close() will restore the "
+                            "stock value %g", name, value, stock)
             return
         if name not in self.saved:  # borrowed twice: the first value is the vehicle's own
             self.saved[name] = present

@@ -104,19 +104,24 @@ def test_close_leaves_the_thrusters_neutral_before_giving_them_back():
         assert bridge.params_not_restored == ()
 
 
-def test_only_what_prepare_changed_is_given_back():
-    start = dict(REVERSED, SERVO4_FUNCTION=A.rcin_function(4))  # already passthrough: not borrowed
+def test_a_param_already_on_passthrough_is_not_set_and_gets_the_stock_motor_back():
+    """SERVO4 already RCIN4: left by a companion that died before its close(). It is not set again,
+    and close() gives Motor 4 back (not the passthrough it found), saying it could not read a value
+    of the vehicle's own."""
+    start = dict(REVERSED, SERVO4_FUNCTION=A.rcin_function(4))
     with make_sitl() as sitl:
         _push(sitl, start)
         seen = _recording(sitl)
         bridge = _make(sitl)
         ls = Lockstep(sitl, bridge)
         ls.call(lambda: bridge.prepare())
+        assert bridge.params_unread == ("SERVO4_FUNCTION",)
         ls.call(bridge.close)
         sets = _param_sets(seen)
-        assert "SERVO4_FUNCTION" not in {name for name, _ in sets}
-        assert [name for name, _ in sets] == [n for n in NAMES if n != "SERVO4_FUNCTION"] * 2  # set, given back
-        assert _servo_functions(sitl) == start and bridge.params_not_restored == ()
+        others = [n for n in NAMES if n != "SERVO4_FUNCTION"]
+        assert [name for name, _ in sets] == others + [*others[:3], "SERVO4_FUNCTION", *others[3:]]
+        assert _servo_functions(sitl) == dict(start, SERVO4_FUNCTION=A.motor_function(4))
+        assert bridge.params_not_restored == ()
 
 
 def test_an_unread_param_gives_back_the_stock_motor_and_says_so():
