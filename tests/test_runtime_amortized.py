@@ -17,7 +17,7 @@ from aquawam_edge.layout import (COMMAND_DIM, DT_S, FULL, GRIPPER_CLOSED_M, JOIN
 from aquawam_edge.mixer import mix
 from aquawam_edge.planner import PlannerConfig
 from aquawam_edge.scores import pulse_target_body
-from fakes.runtime_fakes import FakeEstimator, FakeOutcome, ToyWorld, rest_state
+from fakes.runtime_fakes import FakeEstimator, FakeOutcome, ToyWorld, object_world, rest_state
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,12 +52,6 @@ def _make(world=None, heads=None, outcome=True, **cfg):
     return p, world
 
 
-def _object_world(obj) -> ToyWorld:
-    s = rest_state()
-    s[FULL.object_pos] = obj
-    return ToyWorld(s)
-
-
 def test_a_cruise_decision_is_one_forward_pass_toward_the_goal_velocity():
     p, w = _make()
     goal = np.array([0.2, 0.05, 0.0])
@@ -77,7 +71,7 @@ def test_a_cruise_decision_is_one_forward_pass_toward_the_goal_velocity():
 
 def test_within_reach_the_full_head_is_asked_for_the_displacement_over_the_horizon():
     obj = np.array([0.05, 0.02, 0.03])
-    p, w = _make(_object_world(obj))
+    p, w = _make(object_world(obj))
     d = p.decide(w.observe(object_visible=True))
     assert d.mode == "pulse" and len(p.heads[35].goals) == 1 and not p.heads[19].goals
     want = pulse_target_body(obj, p.config.pulse_score) / (H * DT_S)
@@ -85,7 +79,7 @@ def test_within_reach_the_full_head_is_asked_for_the_displacement_over_the_horiz
 
 
 def test_the_gripper_closes_on_the_present_state_in_the_window_and_stays_closed():
-    p, w = _make(_object_world((0.0, 0.0, 0.012)))
+    p, w = _make(object_world((0.0, 0.0, 0.012)))
     d = p.decide(w.observe(object_visible=True))
     assert d.close_gripper and d.p_hold == pytest.approx(0.9) and p.events["grasp_closures"] == 1
     assert (d.plan[:, JOINT_TARGETS.start] == GRIPPER_CLOSED_M).all()
@@ -95,7 +89,7 @@ def test_the_gripper_closes_on_the_present_state_in_the_window_and_stays_closed(
 
 
 def test_the_gripper_stays_open_outside_the_window_or_when_moving():
-    p, w = _make(_object_world((0.05, 0.02, 0.03)))
+    p, w = _make(object_world((0.05, 0.02, 0.03)))
     d = p.decide(w.observe(object_visible=True))
     assert not d.close_gripper and np.isnan(d.p_hold)
     s = rest_state()

@@ -10,8 +10,8 @@ import pytest
 from aquawam_edge.layout import COMMAND_HIGH, COMMAND_LOW, FULL, GRIPPER_CLOSED_M, JOINT_TARGETS, THRUSTERS, H, K, neutral_command
 from aquawam_edge.mixer import unmix
 from aquawam_edge.planner import Planner, PlannerConfig
-from fakes.runtime_fakes import (BrokenPredictor, FakeEstimator, FakeOutcome, ToyPredictor, ToyWorld, play_library,
-                                 rest_state)
+from fakes.runtime_fakes import (BrokenPredictor, FakeEstimator, FakeOutcome, ToyPredictor, ToyWorld, object_world,
+                                 play_library, rest_state)
 
 TARGET_UP = np.array([0.0, 0.0, 0.012])
 
@@ -22,12 +22,6 @@ def _make(world: ToyWorld | None = None, vehicle=None, full=None, estimator="tru
     p = Planner(vehicle or ToyPredictor(19), full or ToyPredictor(35), play_library(), estimator=est,
                 outcome=FakeOutcome() if outcome else None, config=PlannerConfig(**cfg))
     return p, world
-
-
-def _object_world(obj) -> ToyWorld:
-    s = rest_state()
-    s[FULL.object_pos] = obj
-    return ToyWorld(s)
 
 
 def test_cruise_decision_returns_future_commands_and_timings():
@@ -65,9 +59,9 @@ def test_chosen_future_is_what_the_toy_predicts_for_the_chosen_commands():
 
 
 def test_pulses_take_over_within_10_cm_and_cruise_beyond():
-    p, w = _make(_object_world((0.2, 0.0, 0.05)))
+    p, w = _make(object_world((0.2, 0.0, 0.05)))
     assert p.decide(w.observe(object_visible=True)).mode == "cruise"
-    p, w = _make(_object_world((0.05, 0.03, 0.03)))
+    p, w = _make(object_world((0.05, 0.03, 0.03)))
     d = p.decide(w.observe(object_visible=True))
     assert d.mode == "pulse" and d.future.shape == (H, 35)
     assert not d.commands[K - 1, THRUSTERS].any(), "the last executed step is a coast (level hull)"
@@ -75,7 +69,7 @@ def test_pulses_take_over_within_10_cm_and_cruise_beyond():
 
 @pytest.mark.parametrize("obj", [(0.05, 0.03, 0.03), (-0.04, -0.05, 0.0), (0.0, 0.06, 0.05)])
 def test_pulses_end_inside_the_window_at_rest_on_the_toy_system(obj):
-    p, w = _make(_object_world(obj), outcome=False)
+    p, w = _make(object_world(obj), outcome=False)
     for _ in range(14):
         w.execute(p.decide(w.observe(object_visible=True)).commands)
     e = w.state[FULL.object_pos] - TARGET_UP
@@ -84,7 +78,7 @@ def test_pulses_end_inside_the_window_at_rest_on_the_toy_system(obj):
 
 
 def test_the_gripper_closes_on_the_outcome_head_and_stays_closed():
-    p, w = _make(_object_world((0.04, 0.02, 0.02)))
+    p, w = _make(object_world((0.04, 0.02, 0.02)))
     closed_at = None
     for i in range(14):
         d = p.decide(w.observe(object_visible=True))
@@ -106,19 +100,19 @@ class _CountingOutcome(FakeOutcome):
 
 
 def test_the_outcome_head_is_asked_only_when_a_step_can_close():
-    far = _make(_object_world((0.06, 0.04, 0.03)))[0]
+    far = _make(object_world((0.06, 0.04, 0.03)))[0]
     far.outcome = _CountingOutcome()
-    w = _object_world((0.06, 0.04, 0.03))
+    w = object_world((0.06, 0.04, 0.03))
     d = far.decide(w.observe(object_visible=True))
     assert d.mode == "pulse" and far.outcome.calls == 0 and np.isnan(d.p_hold) and not d.close_gripper
-    near, w = _make(_object_world((0.0, 0.0, 0.012)))
+    near, w = _make(object_world((0.0, 0.0, 0.012)))
     near.outcome = _CountingOutcome()
     d = near.decide(w.observe(object_visible=True))
     assert near.outcome.calls == 1 and d.p_hold == pytest.approx(0.9) and d.close_gripper
 
 
 def test_after_a_grasp_the_planner_cruises_and_forgets_the_object_on_request():
-    p, w = _make(_object_world((0.03, 0.0, 0.02)))
+    p, w = _make(object_world((0.03, 0.0, 0.02)))
     assert p.decide(w.observe(object_visible=True)).mode == "pulse"
     closed = w.history()[-1].copy()
     closed[35 + JOINT_TARGETS.start] = GRIPPER_CLOSED_M
@@ -246,7 +240,7 @@ def test_attitude_guard_issues_only_levelling_thrust():
 
 
 def test_blind_grasp_approach_reanchors_the_unseen_object():
-    p, w = _make(_object_world((0.06, 0.03, 0.03)), outcome=False)
+    p, w = _make(object_world((0.06, 0.03, 0.03)), outcome=False)
     w.execute(p.decide(w.observe(object_visible=True)).commands)
     for _ in range(14):
         obs = w.observe(object_visible=False, dvl_valid=False)
@@ -284,7 +278,7 @@ def test_a_confident_outcome_head_cannot_close_outside_the_shared_window():
         def p_hold(self, states):
             return np.full(len(states), 0.99, np.float32)
 
-    w = _object_world((0.0, 0.05, 0.08))  # 5 cm lateral, 8 cm below: far outside the window
+    w = object_world((0.0, 0.05, 0.08))  # 5 cm lateral, 8 cm below: far outside the window
     p = Planner(ToyPredictor(19), ToyPredictor(35), play_library(), estimator=None, outcome=AlwaysHold(),
                 config=PlannerConfig(reach_radius_m=0.2))
     d = p.decide(w.observe(object_visible=True))
@@ -296,7 +290,7 @@ def test_an_unseen_object_is_reanchored_about_the_hull_not_the_gripper():
     was in the world, so in the gripper frame it moves as the gripper swings about the body origin."""
     from aquawam_edge.deadreckon import rotation_world_from_body
 
-    p, w = _make(_object_world((0.06, 0.0, 0.03)), outcome=False)
+    p, w = _make(object_world((0.06, 0.0, 0.03)), outcome=False)
     p.decide(w.observe(object_visible=True))
     obs = replace(w.observe(object_visible=False, dt_s=0.0), attitude_rad=np.array([0.0, 0.0, 0.1]))
     obs.state[FULL.object_pos.start:FULL.object_rot.stop] = np.nan

@@ -124,6 +124,13 @@ def rest_state() -> np.ndarray:
     return s
 
 
+def object_world(obj) -> "ToyWorld":
+    """A ToyWorld at rest with the object at ``obj`` (gripper frame, m)."""
+    s = rest_state()
+    s[FULL.object_pos] = obj
+    return ToyWorld(s)
+
+
 class ToyWorld:
     """Closes the loop: the toy dynamics (full state) as the plant, a rolling history, observations."""
 
