@@ -51,7 +51,6 @@ class AmortizedPlanner(Planner):
         library = np.tile(neutral_command(), (1, H, 1)).astype(np.float32)
         super().__init__(heads[S_VEH], heads[S_FULL], library, estimator, outcome, config)
         self.heads = heads
-        self._coast = neutral_command()[THRUSTERS]
 
     def _act(self, s: int, state: np.ndarray, history: np.ndarray, goal: np.ndarray,
              command: np.ndarray) -> bool:
@@ -61,7 +60,7 @@ class AmortizedPlanner(Planner):
             return False
         plan = self._plan
         plan[:K] = a
-        plan[K:, THRUSTERS] = self._coast
+        plan[K:, THRUSTERS] = self._neutral[THRUSTERS]
         plan[:, JOINT_TARGETS] = command[JOINT_TARGETS]
         self._future[:] = self._state  # nothing imagined: the present state, held
         return True

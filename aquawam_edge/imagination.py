@@ -325,21 +325,24 @@ class Networks:
     def planner(self, config: PlannerConfig | None = None) -> Planner:
         """Algorithm 1 over these networks, with ``config`` (default PlannerConfig()) but the bundle's
         own trust statistic: its velocity scale, and κ, η where export calibrated them."""
-        from .planner import Planner, PlannerConfig
+        from .planner import Planner
 
-        cfg = replace(config or PlannerConfig(), trust=self.trust)
-        return Planner(self.vehicle, self.full, self.library, self.estimator, self.outcome, cfg)
+        return Planner(self.vehicle, self.full, self.library, self.estimator, self.outcome, self._config(config))
 
     def amortized_planner(self, config: PlannerConfig | None = None):
         """The "w/o imagination" ablation (amortized.AmortizedPlanner) over this bundle's action heads,
         estimator and outcome head, with the bundle's trust as in :meth:`planner`."""
         from .amortized import AmortizedPlanner
-        from .planner import PlannerConfig
 
         if not self.amortized:
             raise BundleError("this bundle has no amortized_policy graphs (train with --amortized, then export)")
-        return AmortizedPlanner(self.amortized, self.estimator, self.outcome,
-                                replace(config or PlannerConfig(), trust=self.trust))
+        return AmortizedPlanner(self.amortized, self.estimator, self.outcome, self._config(config))
+
+    def _config(self, config: PlannerConfig | None) -> PlannerConfig:
+        """``config`` (default PlannerConfig()) with this bundle's trust statistic."""
+        from .planner import PlannerConfig
+
+        return replace(config or PlannerConfig(), trust=self.trust)
 
 
 def trust_from_manifest(manifest: dict) -> TrustConfig:
