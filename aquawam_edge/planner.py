@@ -261,6 +261,13 @@ class Planner:
                         DecisionTimings(t_est, r1, r2, sc, total), "pulse" if in_reach else "cruise",
                         blind, alpha, self._p_last, self._close_last, "", started, adjusted)
 
+    def prepare(self) -> None:
+        """The next decision's work that needs no observation (the cruise set's random draws,
+        CruiseCandidates.prepare), done now: call it after a decision is published, in the time
+        before the next one. Optional: a decision does what was not prepared itself, with the same
+        result."""
+        self.cruise.prepare()
+
     def forget_object(self) -> None:
         """Drop the anchored object (the task schema moved on); pulses resume when one is seen."""
         self._object_ned = None

@@ -103,6 +103,11 @@ class _PlannerSource:
         return Plan(np.asarray(commands, np.float32), fresh=d.mode != "rejected",
                     degraded=health is Health.DEGRADED, events=events)
 
+    def idle(self) -> None:
+        """After the plan is handed over (the bridge's decision worker): the next decision's
+        observation-free work (Planner.prepare)."""
+        self.planner.prepare()
+
     def latency_ms(self) -> dict[str, float]:
         tot = np.array([t.total_ms for t in self.timings]) if self.timings else np.zeros(1)
         return {"decisions": len(self.timings), "p50_ms": float(np.percentile(tot, 50)),

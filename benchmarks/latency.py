@@ -7,7 +7,9 @@ S = 35, the outcome head on the chosen future), and imagine() alone at B = 1 …
 blocks of ``--block`` calls; their order swapped every block); p50/p95/p99/max are over the timed runs
 (time.perf_counter). The ratio comes from these interleaved runs; the decisions and imagine at
 B = 128 are then timed again with onnxruntime alone (``alone`` in the JSON), as on a vehicle, where no
-second framework's weights go through the caches between two decisions. The fp32 matmul peak is measured first, before the runtime's sessions exist,
+second framework's weights go through the caches between two decisions. After each decision its
+planner's ``prepare()`` runs untimed, as the runtime runs it after publishing a decision (the next
+decision's random draws, aquawam_edge.planner.Planner.prepare). The fp32 matmul peak is measured first, before the runtime's sessions exist,
 and again after the last workload; the higher of the two
 is the peak the FLOP rates are a fraction of (this host's speed drifts over a run's minutes, and the
 higher peak gives the lower, safer fraction). The predictor's FLOPs are counted from its weight shapes.
@@ -121,13 +123,16 @@ def scene(object_visible: bool) -> "Observation":  # noqa: F821
 # --- measuring -----------------------------------------------------------------------------------
 
 def measure(fns: dict[str, callable], runs: int, warmup: int, gap_s: float = 0.0,
-            block: int = 1) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+            block: int = 1, after: dict[str, callable] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """(wall ms, process CPU ms) per call, (runs,) each, for each function, interleaved in blocks of
     ``block`` calls, the order of the functions swapped every block. CPU time counts every thread of
     the process: on a shared machine it shows the work a call costs when wall time mostly shows the
     wait for a core. gap_s: an untimed pause before each call, so one framework's pool threads, still
     spinning after its call (onnxruntime's global pool cannot be told not to), do not run into the
     other's timed call (decisions come every 0.5 s anyway).
+
+    after: per function, untimed work right after each of its calls (a decision's Planner.prepare,
+    which the runtime does after publishing it).
 
     block: with 1 every call follows the other framework's call, whose weights and activations have
     just gone through the same caches: on this host that costs onnxruntime's imagine at B = 128 about
@@ -136,9 +141,12 @@ def measure(fns: dict[str, callable], runs: int, warmup: int, gap_s: float = 0.0
     follow a call of their own; the first call of every block is still counted."""
     if block < 1:
         raise ValueError(f"block must be >= 1, got {block}")
+    after = after or {}
     for _ in range(warmup):
-        for f in fns.values():
+        for name, f in fns.items():
             f()
+            if name in after:
+                after[name]()
     wall = {k: np.empty(runs) for k in fns}
     cpu = {k: np.empty(runs) for k in fns}
     items = list(fns.items())
@@ -152,6 +160,8 @@ def measure(fns: dict[str, callable], runs: int, warmup: int, gap_s: float = 0.0
                 f()
                 wall[name][i] = (time.perf_counter() - t0) * 1e3
                 cpu[name][i] = (time.process_time() - c0) * 1e3
+                if name in after:
+                    after[name]()
     return {k: (wall[k], cpu[k]) for k in fns}
 
 
@@ -242,11 +252,14 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             workloads[f"imagine_b{b}"] = ((lambda a=acts: nets.vehicle.imagine(st, hist, a)),
                                           (lambda a=acts: twins["vehicle"].imagine(st, hist, a)) if twins else None)
 
+        # After each decision the runtime prepares the next (Planner.prepare, untimed here as there).
+        after = {"onnxruntime": ort_planner.prepare, **({"torch": torch_planner.prepare} if torch_planner else {})}
         results = {}
         for k, (name, (ort_fn, torch_fn)) in enumerate(workloads.items()):
             print(f"bench [{k + 1}/{len(workloads)}] {name}", file=sys.stderr, flush=True)  # a full run takes minutes
             fns = {"onnxruntime": ort_fn, **({"torch": torch_fn} if torch_fn else {})}
-            times = measure(fns, runs, warmup, args.gap_ms * 1e-3, args.block)
+            times = measure(fns, runs, warmup, args.gap_ms * 1e-3, args.block,
+                            after if name.endswith("_decision") else None)
             entry = stats(*times["onnxruntime"])
             t = stats(*times["torch"]) if "torch" in times else None
             entry["torch_eager_p50_ms"] = t["p50_ms"] if t else None
@@ -267,8 +280,9 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         for name in ALONE if twins else ():
             print(f"bench [alone] {name}", file=sys.stderr, flush=True)
             entry = results[name]
-            entry["alone"] = stats(*measure({"onnxruntime": workloads[name][0]}, runs, warmup, args.gap_ms * 1e-3)[
-                "onnxruntime"])
+            entry["alone"] = stats(*measure({"onnxruntime": workloads[name][0]}, runs, warmup, args.gap_ms * 1e-3,
+                                            after={"onnxruntime": ort_planner.prepare} if name.endswith("_decision")
+                                            else None)["onnxruntime"])
             if "gflop" in entry:
                 entry["alone"]["gflops"] = entry["gflop"] / (entry["alone"]["p50_ms"] * 1e-3)
         machine["load_average_1min_end"] = machine_info().get("load_average_1min")

@@ -140,7 +140,9 @@ class DecisionSource(Protocol):
 
 
 class DecisionWorker:
-    """Runs the decision source on its own thread, one request at a time."""
+    """Runs the decision source on its own thread, one request at a time. A source with an
+    ``idle()`` method has it called after each plan is handed over (work for the next decision that
+    needs no input); a request that comes meanwhile is taken when it returns."""
 
     def __init__(self, source: DecisionSource) -> None:
         self._source = source
@@ -196,6 +198,13 @@ class DecisionWorker:
                 self._busy = False
                 self._result = (seq, plan)
                 self._cv.notify_all()
+            idle = getattr(self._source, "idle", None)
+            if idle is not None:
+                try:
+                    idle()
+                except Exception as exc:  # noqa: BLE001 — as a failing decision: counted, the loop goes on
+                    self.errors += 1
+                    self.last_error = f"{type(exc).__name__}: {exc}"
 
     def close(self) -> None:
         with self._cv:

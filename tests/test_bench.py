@@ -99,6 +99,18 @@ def test_measure_interleaves_the_frameworks_in_blocks_swapping_their_order():
         measure({"a": lambda: None}, runs=2, warmup=0, block=0)
 
 
+def test_measure_runs_the_after_hook_untimed_after_each_call():
+    import time
+
+    from benchmarks.latency import measure
+
+    calls = []
+    times = measure({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, runs=2, warmup=1,
+                    after={"a": lambda: (calls.append("A"), time.sleep(0.02))})
+    assert "".join(calls) == "aAb" + "aAb" + "baA"
+    assert times["a"][0].max() < 20.0  # the hook's 20 ms are not in the call's time
+
+
 @pytest.mark.parametrize("argv", [["--gap-ms", "-1"], ["--gap-ms", "nan"], ["--block", "0"], ["--batches", "0"],
                                   ["--runs", "0"], ["--threads", "two"], ["--warmup", "-1"]])
 def test_bench_refuses_bad_arguments_by_name(argv):

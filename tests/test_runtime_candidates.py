@@ -64,6 +64,34 @@ def test_cruise_candidates_are_deterministic_with_seed():
     np.testing.assert_array_equal(runs[0], runs[1])
 
 
+def test_cruise_draws_prepared_between_decisions_give_the_same_candidates():
+    """prepare() (the runtime calls it after publishing a decision) makes the next decision's draws
+    in the order the decision would: the candidates do not depend on whether, or how often, it ran,
+    also across decisions that build no cruise set (pulse decisions)."""
+    rng = np.random.default_rng(1)
+    plain, prepared = _cruise(seed=3), _cruise(seed=3)
+    for i in range(6):
+        vg, lv = rng.normal(0.0, 0.2, 3), rng.normal(0.0, 0.1, 2)
+        for _ in range(i % 3):
+            prepared.prepare()
+        got = [c.build_round1(neutral_command(), np.zeros(3), vg, lv).copy() for c in (plain, prepared)]
+        np.testing.assert_array_equal(got[0], got[1])
+        elites = rng.choice(128, 16, replace=False)
+        np.testing.assert_array_equal(plain.build_round2(elites), prepared.build_round2(elites))
+    prepared.prepare()
+    assert not np.array_equal(prepared.round1[prepared.s_play], plain.round1[plain.s_play])  # the next draw
+
+
+def test_cruise_round2_without_its_round1_is_refused():
+    c = _cruise()
+    with pytest.raises(RuntimeError, match="build_round1"):
+        c.build_round2(np.arange(16))
+    c.build_round1(neutral_command(), np.zeros(3), np.zeros(3), LEVEL)
+    c.build_round2(np.arange(16))
+    with pytest.raises(RuntimeError, match="build_round1"):  # its draws are spent
+        c.build_round2(np.arange(16))
+
+
 def test_cruise_config_rejects_a_grid_that_is_not_a_third():
     with pytest.raises(ValueError, match="third"):
         CruiseConfig(law_kp=(1.0, 2.0))

@@ -273,6 +273,23 @@ def test_decisions_are_deterministic_with_seed():
     np.testing.assert_array_equal(runs[0], runs[1])
 
 
+def test_prepare_after_each_decision_changes_no_decision():
+    """Planner.prepare (the bridge's decision worker calls it after handing a plan over) only moves
+    the next decision's random draws out of its latency."""
+    runs = []
+    for prepare in (False, True):
+        p, w = _make()
+        cmds = []
+        for _ in range(4):
+            d = p.decide(w.observe((0.15, -0.05, 0.02)))
+            if prepare:
+                p.prepare()
+            w.execute(d.commands)
+            cmds.append(d.commands)
+        runs.append(np.stack(cmds))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
 def test_a_confident_outcome_head_cannot_close_outside_the_shared_window():
     class AlwaysHold:
         def p_hold(self, states):

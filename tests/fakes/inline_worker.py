@@ -22,11 +22,19 @@ class InlineWorker:
 
     def wait(self, seq: int, timeout_s: float):
         try:
-            return True, self._source(self._inp)
+            plan = self._source(self._inp)
         except Exception as exc:  # noqa: BLE001 — as DecisionWorker: a failing source means "no plan"
             self.errors += 1
             self.last_error = f"{type(exc).__name__}: {exc}"
-            return True, None
+            plan = None
+        idle = getattr(self._source, "idle", None)  # as DecisionWorker, after the plan
+        if idle is not None:
+            try:
+                idle()
+            except Exception as exc:  # noqa: BLE001
+                self.errors += 1
+                self.last_error = f"{type(exc).__name__}: {exc}"
+        return True, plan
 
     def close(self) -> None:
         pass

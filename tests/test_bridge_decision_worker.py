@@ -1,0 +1,68 @@
+"""The bridge's decision worker: one request at a time on its own thread, and the source's idle()
+after each plan is handed over (the planner's work for the next decision)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from firmware_bridge.bridge import DecisionWorker
+
+
+class _Source:
+    def __init__(self, idle_s: float = 0.0, idle_fails: bool = False) -> None:
+        self.calls, self.idles, self.idle_threads = [], 0, set()
+        self.idle_s, self.idle_fails = idle_s, idle_fails
+        self.idle_started = threading.Event()
+
+    def __call__(self, inp):
+        self.calls.append(inp)
+        return f"plan {inp}"
+
+    def idle(self) -> None:
+        self.idle_started.set()
+        self.idle_threads.add(threading.current_thread().name)
+        time.sleep(self.idle_s)
+        self.idles += 1
+        if self.idle_fails:
+            raise OSError("disk full")
+
+
+def test_idle_runs_on_the_worker_after_the_plan_is_handed_over():
+    src = _Source(idle_s=0.3)
+    w = DecisionWorker(src)
+    try:
+        seq = w.request("a")
+        t0 = time.perf_counter()
+        assert w.wait(seq, 2.0) == (True, "plan a")
+        assert time.perf_counter() - t0 < 0.25  # the plan did not wait for idle()
+        assert src.idle_started.wait(2.0)
+        seq = w.request("b")  # taken when idle() returns, not refused as busy
+        assert seq is not None and w.wait(seq, 2.0) == (True, "plan b")
+        assert src.calls == ["a", "b"] and src.idle_threads == {"decision-source"}
+    finally:
+        w.close()
+
+
+def test_a_failing_idle_is_counted_and_the_worker_goes_on():
+    src = _Source(idle_fails=True)
+    w = DecisionWorker(src)
+    try:
+        for name in ("a", "b"):
+            seq = w.request(name)
+            assert seq is not None and w.wait(seq, 2.0) == (True, f"plan {name}")
+        deadline = time.monotonic() + 2.0
+        while w.errors < 2 and time.monotonic() < deadline:
+            time.sleep(0.001)
+        assert w.errors == 2 and w.last_error == "OSError: disk full" and src.idles == 2
+    finally:
+        w.close()
+
+
+def test_a_source_without_idle_is_served_as_before():
+    w = DecisionWorker(lambda inp: inp * 2)
+    try:
+        seq = w.request(21)
+        assert w.wait(seq, 2.0) == (True, 42) and w.errors == 0
+    finally:
+        w.close()
