@@ -134,39 +134,53 @@ class OnnxPredictor:
 
     def cut(self, b: int) -> list[int]:
         """The edges [0, …, b] of the parts a batch of b runs in (as many parts as shards, fewer when a
-        part would have under min_shard rows), sized by part_speed."""
+        part would have under min_shard rows), sized by part_speed. (Python floats: this runs on every
+        imagine(), and numpy's set-up on two numbers costs more than the arithmetic.)"""
         n = min(self.shards, max(1, b // self.min_shard))
         if n == 1:
             return [0, b]
-        w = np.cumsum(self.part_speed[:n])
-        edges = [0] + [int(round(b * x)) for x in w[:-1] / w[-1]] + [b]
+        speeds = self.part_speed[:n].tolist()
+        total, acc, edges = sum(speeds), 0.0, [0]
+        for x in speeds[:-1]:
+            acc += x
+            edges.append(int(round(b * (acc / total))))
+        edges.append(b)
         lo = min(self.min_shard // 2, b // n)  # never a sliver, whatever the speeds say
         for i in range(1, n):
             edges[i] = min(max(edges[i], edges[i - 1] + lo), b - (n - i) * lo)
         return edges
 
+    @staticmethod
+    def _bind(binding, inputs: dict, acts: np.ndarray, out: np.ndarray, lo: int, hi: int) -> None:
+        for name, buf in inputs.items():
+            binding.bind_cpu_input(name, buf)
+        binding.bind_cpu_input("actions", acts[lo:hi])
+        binding.bind_output("states", "cpu", 0, np.float32, [hi - lo, *out.shape[1:]], out[lo:hi].ctypes.data)
+
     def _run_sharded(self, session, bindings, inputs: dict, acts: np.ndarray, out: np.ndarray) -> None:
         """Bind ``inputs`` (the same for every part), acts[lo:hi] and out[lo:hi], then run, for each
-        part [lo, hi) of the batch (``cut``)."""
+        part [lo, hi) of the batch (``cut``). Each worker's part is bound and started before the
+        caller binds its own, so the workers start as early as they can."""
         edges = self.cut(out.shape[0])
         n = len(edges) - 1
-        for binding, lo, hi in zip(bindings[:n], edges[:-1], edges[1:]):
-            for name, buf in inputs.items():
-                binding.bind_cpu_input(name, buf)
-            binding.bind_cpu_input("actions", acts[lo:hi])
-            binding.bind_output("states", "cpu", 0, np.float32, [hi - lo, *out.shape[1:]], out[lo:hi].ctypes.data)
         if n == 1:
+            self._bind(bindings[0], inputs, acts, out, 0, out.shape[0])
             session.run_with_iobinding(bindings[0])
             return
+        workers = self._workers[: n - 1]
+        started = 0
         t0 = time.perf_counter()
-        for w, binding in zip(self._workers[: n - 1], bindings[1:n]):
-            w.start(lambda binding=binding: session.run_with_iobinding(binding))
         try:
+            for w, binding, lo, hi in zip(workers, bindings[1:n], edges[1:-1], edges[2:]):
+                self._bind(binding, inputs, acts, out, lo, hi)
+                w.start(lambda binding=binding: session.run_with_iobinding(binding))
+                started += 1
+            self._bind(bindings[0], inputs, acts, out, 0, edges[1])
             session.run_with_iobinding(bindings[0])
         finally:
             mine = time.perf_counter() - t0
             errors = []
-            for w in self._workers[: n - 1]:  # every part ends before a binding is reused
+            for w in workers[:started]:  # every part ends before a binding is reused
                 try:
                     w.join()
                 except Exception as exc:
@@ -174,11 +188,11 @@ class OnnxPredictor:
         if errors:
             raise errors[0]
         if self.balance_rate:
-            rows = np.diff(edges)
-            took = np.array([mine] + [w.finished_s - t0 for w in self._workers[: n - 1]])
-            speed = rows / np.maximum(took, 1e-9)
-            rel = np.clip(speed / speed[0], *self.SPEED_RANGE)
-            self.part_speed[:n] += self.balance_rate * (rel - self.part_speed[:n])
+            speed0 = edges[1] / max(mine, 1e-9)
+            lo_s, hi_s = self.SPEED_RANGE
+            for i, w in enumerate(workers, start=1):
+                rel = (edges[i + 1] - edges[i]) / max(w.finished_s - t0, 1e-9) / speed0
+                self.part_speed[i] += self.balance_rate * (min(max(rel, lo_s), hi_s) - self.part_speed[i])
 
     def use_token_split(self, split: "TokenSplit", warmup_runs: int, warmup_batch: int) -> None:
         """Run as token graph + rollout graph from now on (same math: the full graph's cut, checked
@@ -211,8 +225,11 @@ class OnnxPredictor:
         if not 1 <= b <= self.max_batch:
             raise ValueError(f"batch {b} outside [1, {self.max_batch}]")
         self._state[0] = state
-        acts = self._actions[:b]
-        acts[:] = actions
+        if actions.dtype == np.float32 and actions.flags.c_contiguous and actions.shape[1:] == (H, COMMAND_DIM):
+            acts = actions  # bound as it is (the run is synchronous and keeps nothing of it)
+        else:
+            acts = self._actions[:b]
+            acts[:] = actions
         out = self._out[:b]
         if self.token_split is not None:
             return self._imagine_split(history, acts, out)
