@@ -92,6 +92,28 @@ def test_sharded_imagine_gives_the_unsharded_states(bundle_dir, token_split):
     np.testing.assert_array_equal(three.full.imagine(state, hist, acts), one.full.imagine(state, hist, acts))
 
 
+def test_actions_of_any_dtype_or_layout_give_the_states_of_float32_ones(bundle_dir):
+    """C-contiguous float32 actions are bound as they are, others copied into the predictor's own
+    buffer first: the states are the same either way, and the caller's array is left as it was."""
+    from aquawam_edge.bundle import load_bundle
+    from aquawam_edge.imagination import networks_from_bundle
+
+    p = networks_from_bundle(load_bundle(bundle_dir), CPU_ONLY, max_batch=64, warmup_batch=8, shards=2).full
+    p.min_shard = 4
+    rng = np.random.default_rng(3)
+    state = rng.standard_normal(FULL.dim).astype(np.float32)
+    hist = (0.1 * rng.standard_normal((16, FULL.dim + 13))).astype(np.float32)
+    acts = rng.uniform(-1, 1, (40, H, 13)).astype(np.float32)
+    kept = acts.copy()
+    want = p.imagine(state, hist, acts).copy()
+    np.testing.assert_array_equal(acts, kept)
+    wide = np.zeros((40, H, 26), np.float32)
+    wide[:, :, ::2] = acts  # a strided view
+    for other in (acts.astype(np.float64), np.asfortranarray(acts), wide[:, :, ::2]):
+        np.testing.assert_array_equal(p.imagine(state, hist, other), want)
+    p.close()
+
+
 def test_the_cut_follows_the_parts_speeds_and_never_leaves_a_sliver(bundle_dir):
     from aquawam_edge.bundle import load_bundle
     from aquawam_edge.imagination import networks_from_bundle
