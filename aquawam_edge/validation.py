@@ -92,19 +92,10 @@ class OutputCheck:
     def __init__(self, check: InputCheck, predicted_speed_limit_m_s: float) -> None:
         self.low, self.high = check.low - 1.0, check.high + 1.0
         self.low[FULL.velocity], self.high[FULL.velocity] = -predicted_speed_limit_m_s, predicted_speed_limit_m_s
-        # The bounds as float32, rounded inward: for a float32 x, x >= low exactly when x >= low32 (the
-        # least float32 not below low), and so for high; comparing float32 with float32 bounds does
-        # not widen the batch to float64 first (half the time on the planner's batches).
-        lo, hi = self.low.astype(np.float32), self.high.astype(np.float32)
-        lo = np.where(lo < self.low, np.nextafter(lo, np.float32(np.inf)), lo)
-        hi = np.where(hi > self.high, np.nextafter(hi, np.float32(-np.inf)), hi)
-        self._low32, self._high32 = lo.astype(np.float32), hi.astype(np.float32)
 
     def __call__(self, x: np.ndarray) -> bool:
         """x (B, H, S) predicted states, S = 19 or 35."""
         s = x.shape[-1]
-        if x.dtype == np.float32:
-            return bool(np.logical_and(x >= self._low32[:s], x <= self._high32[:s]).all())
         return bool(np.logical_and(x >= self.low[:s], x <= self.high[:s]).all())
 
 
