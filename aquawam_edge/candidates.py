@@ -115,19 +115,30 @@ class CruiseCandidates:
         self._elite_idx = np.zeros(c.n_candidates, np.int64)
         self._noise_off = np.zeros((c.n_candidates, 1, THRUSTERS.stop), np.float32)
         self._noise_step = np.zeros((c.n_candidates, H, THRUSTERS.stop), np.float32)
-        self._drawn = False  # the next decision's random draws are made (prepare)
+        # Where the draws stand: "none" (spent by round 2), "prepared" (made, not used), "round1"
+        # (round 1 built on them, round 2 still to come); _after_play: the generator's state right
+        # after the play indices were drawn.
+        self._stage = "none"
+        self._after_play: dict | None = None
 
     def prepare(self) -> None:
         """Make the next cruise decision's random draws now, if not yet made: its play snippets
         (into round 1's play slots) and round 2's noise, in the order build_round1 and build_round2
-        would draw them, so the candidates are the same whenever this runs. None of it depends on
-        the observation, so a runtime calls this after publishing a decision (Planner.prepare), and
-        the 20 480 normal draws (≈ 0.2 ms here) leave the decision's latency. build_round1 calls it
-        itself when nobody did."""
-        if self._drawn:
+        draw them, so the candidates are the same whenever, and whether, this runs. None of it
+        depends on the observation, so a runtime calls this after publishing a decision
+        (Planner.prepare), and the 20 480 normal draws (≈ 0.2 ms here) leave the decision's latency.
+        build_round1 calls it itself when nobody did.
+
+        A decision that built round 1 and then stopped (its predictions rejected) used only the play
+        draws: the generator goes back to just after them before drawing anew, as if round 2's
+        noise had never been drawn."""
+        if self._stage == "prepared":
             return
+        if self._stage == "round1":
+            self.rng.bit_generator.state = self._after_play
         c = self.config
         self._play_idx[:] = self.rng.integers(0, self.library.shape[0], c.n_play)
+        self._after_play = self.rng.bit_generator.state
         np.take(self.library, self._play_idx, axis=0, out=self.round1[self.s_play])
         noise, off = self._noise_step, self._noise_off
         self.rng.standard_normal(out=off, dtype=np.float32)
@@ -135,7 +146,7 @@ class CruiseCandidates:
         off *= c.sigma_offset
         noise *= c.sigma_step
         noise += off
-        self._drawn = True
+        self._stage = "prepared"
 
     def build_round1(self, command: np.ndarray, velocity_body_m_s: np.ndarray,
                      goal_velocity_body_m_s: np.ndarray, level: np.ndarray,
@@ -159,6 +170,7 @@ class CruiseCandidates:
         axis[:, 3:5] += level
         out[self.s_axis, :, THRUSTERS] = mix(axis)[:, None, :]
         self.prepare()  # the play slots (and round 2's noise), unless drawn after the last decision
+        self._stage = "round1"
         # The arm is not a cruise degree of freedom: every candidate keeps the present joint targets.
         out[:, :, JOINT_TARGETS] = command[JOINT_TARGETS]
         return out
@@ -166,14 +178,14 @@ class CruiseCandidates:
     def build_round2(self, elites: np.ndarray) -> np.ndarray:
         """Round 2 (128, H, 13): seeded noise around the ``n_elite`` best of round 1 (indices), drawn
         with round 1's play snippets (prepare); the next decision draws anew."""
-        if not self._drawn:  # drawing now would change round 1's play slots under the elites
+        if self._stage != "round1":  # its elites would index a round 1 that was not built on these draws
             raise RuntimeError("build_round2 needs this decision's build_round1 first")
         np.take(elites, self._elite_slot, out=self._elite_idx)
         np.take(self.round1, self._elite_idx, axis=0, out=self.round2)
         thr = self.round2[:, :, THRUSTERS]
         thr += self._noise_step
         np.clip(thr, -1.0, 1.0, out=thr)
-        self._drawn = False
+        self._stage = "none"
         return self.round2
 
 

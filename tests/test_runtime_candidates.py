@@ -82,8 +82,50 @@ def test_cruise_draws_prepared_between_decisions_give_the_same_candidates():
     assert not np.array_equal(prepared.round1[prepared.s_play], plain.round1[plain.s_play])  # the next draw
 
 
+def _draws_in_the_decisions_order(config: CruiseConfig, n_library: int, rejected: list[bool]):
+    """What each decision draws, straight from the generator in the order a decision uses it: the
+    play indices, then (unless its round 1 was rejected and round 2 never came) round 2's noise."""
+    rng = np.random.default_rng(config.seed)
+    for stop in rejected:
+        idx = rng.integers(0, n_library, config.n_play)
+        if stop:
+            yield idx, None
+            continue
+        off = np.empty((config.n_candidates, 1, THRUSTERS.stop), np.float32)
+        noise = np.empty((config.n_candidates, H, THRUSTERS.stop), np.float32)
+        rng.standard_normal(out=off, dtype=np.float32)
+        rng.standard_normal(out=noise, dtype=np.float32)
+        off *= config.sigma_offset
+        noise *= config.sigma_step
+        noise += off
+        yield idx, noise
+
+
+@pytest.mark.parametrize("prepare", [False, True])
+def test_cruise_draws_follow_the_decisions_order_also_after_a_rejected_round(prepare):
+    """Rejected decisions (round 1 built, its predictions refused, no round 2) use only their play
+    draws; prepared or not, every decision's snippets and noise are the generator's next ones in
+    the order decisions use them."""
+    rejected = [False, True, False, True, True, False, False]
+    c = _cruise(seed=11)
+    rng = np.random.default_rng(4)
+    for stop, (idx, noise) in zip(rejected, _draws_in_the_decisions_order(c.config, c.library.shape[0], rejected)):
+        a1 = c.build_round1(neutral_command(), np.zeros(3), rng.normal(0.0, 0.2, 3), LEVEL).copy()
+        np.testing.assert_array_equal(a1[c.s_play, :, THRUSTERS], c.library[idx][:, :, THRUSTERS])
+        if not stop:
+            elites = rng.choice(128, 16, replace=False)
+            want = a1[elites[np.arange(128) % 16]]
+            want[:, :, THRUSTERS] = np.clip(want[:, :, THRUSTERS] + noise, -1.0, 1.0)
+            np.testing.assert_array_equal(c.build_round2(elites), want)
+        if prepare:
+            c.prepare()
+
+
 def test_cruise_round2_without_its_round1_is_refused():
     c = _cruise()
+    with pytest.raises(RuntimeError, match="build_round1"):
+        c.build_round2(np.arange(16))
+    c.prepare()  # draws made, but no round 1 built on them
     with pytest.raises(RuntimeError, match="build_round1"):
         c.build_round2(np.arange(16))
     c.build_round1(neutral_command(), np.zeros(3), np.zeros(3), LEVEL)
