@@ -152,7 +152,8 @@ class DecisionWorker:
         self._seq = 0
         self._result: tuple[int, Plan | None] | None = None
         self._stop = False
-        self.errors = 0
+        self.errors = 0  # decisions that raised
+        self.idle_errors = 0  # idle() calls that raised
         self.last_error = ""
         self._thread = threading.Thread(target=self._loop, name="decision-source", daemon=True)
         self._thread.start()
@@ -203,8 +204,8 @@ class DecisionWorker:
                 try:
                     idle()
                 except Exception as exc:  # noqa: BLE001 — as a failing decision: counted, the loop goes on
-                    self.errors += 1
-                    self.last_error = f"{type(exc).__name__}: {exc}"
+                    self.idle_errors += 1
+                    self.last_error = f"idle: {type(exc).__name__}: {exc}"
 
     def close(self) -> None:
         with self._cv:

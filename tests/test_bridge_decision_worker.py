@@ -52,9 +52,10 @@ def test_a_failing_idle_is_counted_and_the_worker_goes_on():
             seq = w.request(name)
             assert seq is not None and w.wait(seq, 2.0) == (True, f"plan {name}")
         deadline = time.monotonic() + 2.0
-        while w.errors < 2 and time.monotonic() < deadline:
+        while w.idle_errors < 2 and time.monotonic() < deadline:
             time.sleep(0.001)
-        assert w.errors == 2 and w.last_error == "OSError: disk full" and src.idles == 2
+        assert w.idle_errors == 2 and w.errors == 0 and src.idles == 2
+        assert w.last_error == "idle: OSError: disk full"
     finally:
         w.close()
 

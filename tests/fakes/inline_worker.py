@@ -13,7 +13,7 @@ class InlineWorker:
 
     def __init__(self, source) -> None:
         self._source, self._inp, self._seq = source, None, 0
-        self.errors, self.last_error = 0, ""
+        self.errors, self.idle_errors, self.last_error = 0, 0, ""
 
     def request(self, inp) -> int:
         self._seq += 1
@@ -32,8 +32,8 @@ class InlineWorker:
             try:
                 idle()
             except Exception as exc:  # noqa: BLE001
-                self.errors += 1
-                self.last_error = f"{type(exc).__name__}: {exc}"
+                self.idle_errors += 1
+                self.last_error = f"idle: {type(exc).__name__}: {exc}"
         return True, plan
 
     def close(self) -> None:
