@@ -2,7 +2,13 @@
 PyTorch eager, interleaved in one process (issue 5 item 6, DESIGN.md §12).
 
 Workloads: a two-round cruise decision (2 × 128 candidates, S = 19), a pulse decision (101 candidates,
-S = 35, the outcome head on the chosen future), and imagine() alone at B = 1 … 1024. Each is run
+S = 35, the outcome head on the chosen future), and imagine() alone at B = 1 … 1024. Each decision
+sees a history it has not just seen (they cycle through N_HISTORIES), so it computes its disturbance
+token once, as a vehicle's every decision does, and both frameworks share it between a decision's
+imagine calls (benchmarks.torch_eager.TorchPredictor does as the onnxruntime split at the token
+does); imagine() alone runs on one history, its token computed once, as a decision's second
+round. (Before 2026-12-15 19:30 the decisions repeated one observation: onnxruntime's token was
+never recomputed while torch's was, twice per decision.) Each is run
 ``--warmup`` times, then ``--runs`` times with onnxruntime and torch alternating (call by call, or in
 blocks of ``--block`` calls; their order swapped every block); p50/p95/p99/max are over the timed runs
 (time.perf_counter). The ratio comes from these interleaved runs; the decisions and imagine at
@@ -20,6 +26,7 @@ onnxruntime path must not be slower than torch eager for imagine at B = 128, mea
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import os
@@ -118,6 +125,31 @@ def scene(object_visible: bool) -> "Observation":  # noqa: F821
     return Observation(state=s, history=history, attitude_rad=np.zeros(3),
                        goal_velocity_body_m_s=np.array([0.0, 0.0, 0.0] if object_visible else [0.2, 0.0, 0.0]),
                        object_visible=object_visible)
+
+
+#: Decisions cycle through this many observations whose histories differ (HISTORY_STEP_M apart in the
+#: depth channel of every row): each decision then computes its token, as every decision of a
+#: vehicle does; the same observation again would find the token of its history already computed.
+N_HISTORIES = 8
+HISTORY_STEP_M = 1e-3
+
+
+def with_fresh_histories(obs, n: int = N_HISTORIES) -> list:
+    """``obs`` n times, the i-th with every history row's depth i · HISTORY_STEP_M deeper."""
+    from dataclasses import replace
+
+    out = []
+    for i in range(n):
+        h = obs.history.copy()
+        h[:, FULL.depth] += np.float32(i * HISTORY_STEP_M)
+        out.append(replace(obs, history=h))
+    return out
+
+
+def cycling(planner, observations: list):
+    """A decision workload: each call decides on the next observation of the cycle."""
+    it = itertools.cycle(observations)
+    return lambda: planner.decide(next(it))
 
 
 # --- measuring -----------------------------------------------------------------------------------
@@ -229,23 +261,23 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         ort_planner = _planner(nets.vehicle, nets.full, nets, nets.outcome)
         torch_planner = _planner(twins["vehicle"], twins["full"], nets, twins["outcome"]) if twins else None
         cruise, pulse = scene(False), scene(True)
+        cruises, pulses = with_fresh_histories(cruise), with_fresh_histories(pulse)
         n_pulse = 1 + ort_planner.pulses.config.per_direction * ort_planner.pulses.select_directions(
             pulse.state[FULL.object_pos] - (0.0, 0.0, ort_planner.config.pulse_score.target_above_m),
             pulse.state[FULL.velocity])
         for planner in filter(None, (ort_planner, torch_planner)):
-            for obs, mode in ((cruise, "cruise"), (pulse, "pulse")):
-                d = planner.decide(obs)
-                if d.mode != mode:
-                    raise RuntimeError(f"benchmark scene meant a {mode} decision, got {d.mode}: {d.reason}")
+            for observations, mode in ((cruises, "cruise"), (pulses, "pulse")):
+                for obs in observations:
+                    d = planner.decide(obs)
+                    if d.mode != mode:
+                        raise RuntimeError(f"benchmark scene meant a {mode} decision, got {d.mode}: {d.reason}")
 
         rng = np.random.default_rng(0)
         st, hist = cruise.state[: VEHICLE.dim].copy(), np.concatenate(
             [cruise.history[:, : VEHICLE.dim], cruise.history[:, FULL.dim:]], axis=1)
         workloads: dict[str, tuple] = {
-            "cruise_decision": (lambda: ort_planner.decide(cruise),
-                                (lambda: torch_planner.decide(cruise)) if torch_planner else None),
-            "pulse_decision": (lambda: ort_planner.decide(pulse),
-                               (lambda: torch_planner.decide(pulse)) if torch_planner else None),
+            "cruise_decision": (cycling(ort_planner, cruises), cycling(torch_planner, cruises) if torch_planner else None),
+            "pulse_decision": (cycling(ort_planner, pulses), cycling(torch_planner, pulses) if torch_planner else None),
         }
         for b in batches:
             acts = (COMMAND_LOW + rng.uniform(size=(b, H, COMMAND_DIM)) * (COMMAND_HIGH - COMMAND_LOW)).astype(np.float32)

@@ -117,7 +117,11 @@ def outcome_from_onnx(path: Path):
 
 
 class TorchPredictor:
-    """The planner's Predictor protocol over a torch module: imagine (B, H, S) in eager mode, no grad."""
+    """The planner's Predictor protocol over a torch module: imagine (B, H, S) in eager mode, no grad.
+
+    A module in the inference form computes its token part once per history (``residual_bias``),
+    as the onnxruntime predictor's split at the token does (aquawam_edge.graph_split): a decision's
+    two rounds share it, a new history computes it again. The paper's form runs whole."""
 
     def __init__(self, model) -> None:
         import torch
@@ -125,14 +129,22 @@ class TorchPredictor:
         self._torch = torch
         self.model = model
         self.state_dim = model.state_dim if hasattr(model, "state_dim") else model.config.state_dim
+        self._split = hasattr(model, "residual_bias")
+        self._history: np.ndarray | None = None
+        self._bias = None
 
     def imagine(self, state: np.ndarray, history: np.ndarray, actions: np.ndarray) -> np.ndarray:
         t = self._torch
+        h = np.ascontiguousarray(history, np.float32)
         with t.inference_mode():
-            out = self.model(t.from_numpy(np.ascontiguousarray(state, np.float32)[None]),
-                             t.from_numpy(np.ascontiguousarray(history, np.float32)[None]),
-                             t.from_numpy(np.ascontiguousarray(actions, np.float32)))
-        return out.numpy()
+            s, a = t.from_numpy(np.ascontiguousarray(state, np.float32)[None]), t.from_numpy(
+                np.ascontiguousarray(actions, np.float32))
+            if not self._split:
+                return self.model(s, t.from_numpy(h[None]), a).numpy()
+            if self._history is None or not np.array_equal(self._history, h):
+                self._bias = self.model.residual_bias(t.from_numpy(h[None]))
+                self._history = h.copy()
+            return self.model.rollout(s, a, self._bias).numpy()
 
 
 class TorchOutcome:

@@ -105,11 +105,19 @@ class InferencePredictor(nn.Module):
         return out.eval()
 
     def forward(self, state: torch.Tensor, history: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        B, k, S = actions.shape[0], self.k, self.state_dim
-        lo, hi = _THR.start, _THR.stop
-        # Per decision: f_res's first layer on the token, the residual's bias [1, W].
+        B = actions.shape[0]  # read first, so the traced graph keeps the operator order it always had
+        return self.rollout(state, actions, self.residual_bias(history), B)
+
+    def residual_bias(self, history: torch.Tensor) -> torch.Tensor:
+        """Per decision: f_res's first layer on the token, the residual's bias [1, W] (what the
+        runtime's split at the token computes once per history, graph_split.py)."""
         token = self.encoder((history - self.history_mean) / self.history_std)
-        bias_res = torch.addmm(self.b1_res, token, self.w1_token)
+        return torch.addmm(self.b1_res, token, self.w1_token)
+
+    def rollout(self, state: torch.Tensor, actions: torch.Tensor, bias_res: torch.Tensor, B=None) -> torch.Tensor:
+        """The candidates' chain from the residual's bias (residual_bias); B: actions.shape[0]."""
+        B, k, S = actions.shape[0] if B is None else B, self.k, self.state_dim
+        lo, hi = _THR.start, _THR.stop
         # Centred: the commands, the candidates' last-command channels, the present state.
         acts = (actions - self.command_mean).reshape(B, self.calls, k * L.COMMAND_DIM)
         thr = actions[..., : L.N_THRUSTERS]

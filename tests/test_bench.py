@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -97,6 +98,35 @@ def test_measure_interleaves_the_frameworks_in_blocks_swapping_their_order():
     assert "".join(calls) == "abbaab"  # block 1: call by call
     with pytest.raises(ValueError, match="block"):
         measure({"a": lambda: None}, runs=2, warmup=0, block=0)
+
+
+def test_decision_workloads_see_a_new_history_every_call():
+    """Every decision of a vehicle has a history it has not seen: the bench's decisions cycle
+    through observations that differ in their histories alone, so each computes its token."""
+    from aquawam_edge.layout import FULL
+    from benchmarks.latency import N_HISTORIES, cycling, scene, with_fresh_histories
+
+    obs = scene(False)
+    cycle = with_fresh_histories(obs)
+    assert len(cycle) == N_HISTORIES
+    assert len({o.history.tobytes() for o in cycle}) == N_HISTORIES
+    others = np.ones(obs.history.shape[1], bool)
+    others[FULL.depth] = False
+    assert all(np.array_equal(o.state, obs.state) and np.array_equal(o.history[:, others], obs.history[:, others])
+               for o in cycle)
+
+    class Seen:
+        def __init__(self):
+            self.histories = []
+
+        def decide(self, o):
+            self.histories.append(o.history.tobytes())
+
+    planner = Seen()
+    f = cycling(planner, cycle)
+    for _ in range(2 * N_HISTORIES):
+        f()
+    assert all(a != b for a, b in zip(planner.histories, planner.histories[1:]))
 
 
 def test_measure_runs_the_after_hook_untimed_after_each_call():

@@ -105,6 +105,28 @@ def test_torch_twin_rebuilds_either_form_from_the_graph(use_token, tmp_path):
     assert np.max(np.abs(got - want)) <= X.PARITY_TOL
 
 
+def test_torch_twin_computes_the_token_once_per_history(tmp_path):
+    """As the runtime's split at the token: a decision's second imagine on the same history reuses
+    the residual bias, a new history computes it again; the states are the whole module's."""
+    S = L.VEHICLE.dim
+    m, path = _trained_like(S), tmp_path / "p.onnx"
+    X.export_predictor(m, path)
+    twin = predictor_from_onnx(path)
+    calls = []
+    bias = twin.residual_bias
+    twin.residual_bias = lambda h: (calls.append(1), bias(h))[1]
+    p = TorchPredictor(twin)
+    state, history, actions = (a.numpy() for a in _inputs(m, S, 5))
+    other = history[0].copy()
+    other[-1, 0] += 0.1
+    for h, n_calls in ((history[0], 1), (history[0], 1), (other, 2), (history[0], 3)):
+        got = p.imagine(state[0], h, actions)
+        assert len(calls) == n_calls
+        with torch.no_grad():  # the whole forward, with the unwrapped token part
+            want = twin.rollout(torch.from_numpy(state), torch.from_numpy(actions), bias(torch.from_numpy(h[None])))
+        np.testing.assert_array_equal(got, want.numpy())
+
+
 def test_flop_count_of_the_inference_form(tmp_path):
     S, path = L.VEHICLE.dim, tmp_path / "p.onnx"
     m = _trained_like(S)
