@@ -1,7 +1,9 @@
 """Where one imagine() spends its time: onnxruntime's own profile of a predictor's rollout graph (the
-part after the token split, aquawam_edge.graph_split), by operator type, at one batch and thread.
+part after the token split, aquawam_edge.graph_split), by operator type, at one batch and thread; with
+``--part token`` the history's part instead (the disturbance token, computed once per decision).
 
     .venv/bin/python -m benchmarks.op_profile [--bundle models/aquawam-v1] [--dim 19] [--batch 128] [--runs 200]
+                                              [--part rollout|token]
 
 Prints the operators onnxruntime runs after its graph optimisations (their count, and each type's
 share of the kernel time). Sessions here are private (profiling is a per-session option), so run it
@@ -25,8 +27,14 @@ from aquawam_edge.layout import COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, HISTORY,
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def profile(bundle: Path, dim: int = 19, batch: int = 128, runs: int = 200, threads: int = 1) -> dict:
-    """{"operators": n after optimisation, "kernel_ms_per_run": total, "by_type": {op: (ms, share)}}."""
+def profile(bundle: Path, dim: int = 19, batch: int = 128, runs: int = 200, threads: int = 1,
+            part: str = "rollout") -> dict:
+    """{"operators": n after optimisation, "kernel_ms_per_run": total, "by_type": {op: (ms, share)}}.
+
+    part: "rollout" (the candidates' chain, at ``batch``) or "token" (the history's part, once per
+    decision; ``batch`` does not apply)."""
+    if part not in ("rollout", "token"):
+        raise ValueError(f"part must be 'rollout' or 'token', got {part!r}")
     import onnx
     import onnxruntime as ort
 
@@ -40,29 +48,35 @@ def profile(bundle: Path, dim: int = 19, batch: int = 128, runs: int = 200, thre
             so.add_session_config_entry("session.intra_op.allow_spinning", "0")
             if profiling:
                 so.enable_profiling = True
-                so.profile_file_prefix = str(Path(tmp) / "rollout")
+                so.profile_file_prefix = str(Path(tmp) / part)
                 so.optimized_model_filepath = str(Path(tmp) / "optimized.onnx")
             return so
 
         cpu = ["CPUExecutionProvider"]
-        token = ort.InferenceSession(split.token_model, options(False), providers=cpu)
-        rollout = ort.InferenceSession(split.rollout_model, options(True), providers=cpu)
+        profiled = part == "token"
+        token = ort.InferenceSession(split.token_model, options(profiled), providers=cpu)
+        rollout = ort.InferenceSession(split.rollout_model, options(not profiled), providers=cpu)
         rng = np.random.default_rng(0)
-        history = np.zeros((1, HISTORY, dim + COMMAND_DIM), np.float32)
-        feeds = {"state": np.zeros((1, dim), np.float32),
-                 "actions": (COMMAND_LOW + rng.uniform(size=(batch, H, COMMAND_DIM)) * (COMMAND_HIGH - COMMAND_LOW))
-                 .astype(np.float32),
-                 **dict(zip(split.frontier, token.run(list(split.frontier), {"history": history})))}
+        history = (0.1 * rng.standard_normal((1, HISTORY, dim + COMMAND_DIM))).astype(np.float32)
+        if profiled:
+            session, feeds = token, {"history": history}
+        else:
+            session = rollout
+            feeds = {"state": np.zeros((1, dim), np.float32),
+                     "actions": (COMMAND_LOW + rng.uniform(size=(batch, H, COMMAND_DIM)) * (COMMAND_HIGH - COMMAND_LOW))
+                     .astype(np.float32),
+                     **dict(zip(split.frontier, token.run(list(split.frontier), {"history": history})))}
         for _ in range(runs):
-            rollout.run(None, feeds)
-        events = json.loads(Path(rollout.end_profiling()).read_text())
+            session.run(None, feeds)
+        events = json.loads(Path(session.end_profiling()).read_text())
         n_ops = len(onnx.load(str(Path(tmp) / "optimized.onnx")).graph.node)
     us = collections.Counter()
     for e in events:
         if e.get("cat") == "Node" and e["name"].endswith("_kernel_time"):
             us[e["args"]["op_name"]] += e["dur"]
     total = sum(us.values())
-    return {"bundle": str(bundle), "dim": dim, "batch": batch, "runs": runs, "threads": threads, "operators": n_ops,
+    return {"bundle": str(bundle), "dim": dim, "part": part, "batch": batch if part == "rollout" else None,
+            "runs": runs, "threads": threads, "operators": n_ops,
             "kernel_ms_per_run": total / runs / 1e3,
             "by_type": {op: (d / runs / 1e3, d / total) for op, d in us.most_common()}}
 
@@ -74,9 +88,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch", type=int, default=128)
     p.add_argument("--runs", type=int, default=200)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--part", choices=("rollout", "token"), default="rollout",
+                   help="the candidates' chain (default) or the history's part (the disturbance token)")
     a = p.parse_args(argv)
-    r = profile(a.bundle, a.dim, a.batch, a.runs, a.threads)
-    print(f"{r['bundle']}: predictor_{r['dim']} rollout at B={r['batch']}, {r['threads']} thread(s), {r['runs']} runs: "
+    r = profile(a.bundle, a.dim, a.batch, a.runs, a.threads, a.part)
+    where = f"rollout at B={r['batch']}" if a.part == "rollout" else "token (once per history)"
+    print(f"{r['bundle']}: predictor_{r['dim']} {where}, {r['threads']} thread(s), {r['runs']} runs: "
           f"{r['operators']} operators after optimisation, kernels {r['kernel_ms_per_run']:.2f} ms per run "
           "(profiling adds its own overhead)")
     for op, (ms, share) in r["by_type"].items():
