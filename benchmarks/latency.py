@@ -7,7 +7,7 @@ sees a history it has not just seen (they cycle through N_HISTORIES), so it comp
 token once, as a vehicle's every decision does, and both frameworks share it between a decision's
 imagine calls (benchmarks.torch_eager.TorchPredictor does as the onnxruntime split at the token
 does); imagine() alone runs on one history, its token computed once, as a decision's second
-round. (Before 2026-12-15 19:30 the decisions repeated one observation: onnxruntime's token was
+round. (Before 2026-12-15 19:13 the decisions repeated one observation: onnxruntime's token was
 never recomputed while torch's was, twice per decision.) Each is run
 ``--warmup`` times, then ``--runs`` times with onnxruntime and torch alternating (call by call, or in
 blocks of ``--block`` calls; their order swapped every block); p50/p95/p99/max are over the timed runs
