@@ -285,13 +285,16 @@ def run_benchmark(args: argparse.Namespace) -> dict:
                                           (lambda a=acts: twins["vehicle"].imagine(st, hist, a)) if twins else None)
 
         # After each decision the runtime prepares the next (Planner.prepare, untimed here as there).
-        after = {"onnxruntime": ort_planner.prepare, **({"torch": torch_planner.prepare} if torch_planner else {})}
+        prepares = {"onnxruntime": ort_planner.prepare, **({"torch": torch_planner.prepare} if torch_planner else {})}
+
+        def after(workload: str) -> dict | None:
+            return prepares if workload.endswith("_decision") else None
+
         results = {}
         for k, (name, (ort_fn, torch_fn)) in enumerate(workloads.items()):
             print(f"bench [{k + 1}/{len(workloads)}] {name}", file=sys.stderr, flush=True)  # a full run takes minutes
             fns = {"onnxruntime": ort_fn, **({"torch": torch_fn} if torch_fn else {})}
-            times = measure(fns, runs, warmup, args.gap_ms * 1e-3, args.block,
-                            after if name.endswith("_decision") else None)
+            times = measure(fns, runs, warmup, args.gap_ms * 1e-3, args.block, after(name))
             entry = stats(*times["onnxruntime"])
             t = stats(*times["torch"]) if "torch" in times else None
             entry["torch_eager_p50_ms"] = t["p50_ms"] if t else None
@@ -313,8 +316,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             print(f"bench [alone] {name}", file=sys.stderr, flush=True)
             entry = results[name]
             entry["alone"] = stats(*measure({"onnxruntime": workloads[name][0]}, runs, warmup, args.gap_ms * 1e-3,
-                                            after={"onnxruntime": ort_planner.prepare} if name.endswith("_decision")
-                                            else None)["onnxruntime"])
+                                            after=after(name))["onnxruntime"])
             if "gflop" in entry:
                 entry["alone"]["gflops"] = entry["gflop"] / (entry["alone"]["p50_ms"] * 1e-3)
         machine["load_average_1min_end"] = machine_info().get("load_average_1min")
