@@ -126,7 +126,7 @@ class CruiseCandidates:
         (into round 1's play slots) and round 2's noise, in the order build_round1 and build_round2
         draw them, so the candidates are the same whenever, and whether, this runs. None of it
         depends on the observation, so a runtime calls this after publishing a decision
-        (Planner.prepare), and the 20 480 normal draws (≈ 0.2 ms here) leave the decision's latency.
+        (Planner.prepare), and its 20 480 normal draws leave the decision's latency.
         build_round1 calls it itself when nobody did.
 
         A decision that built round 1 and then stopped (its predictions rejected) used only the play
