@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .errors import BundleError, NotReadyError
-from .graph_split import split_at_history
+from .graph_split import ROWS, split_at_gru, split_at_history
 from .layout import COMMAND_DIM, FULL, HISTORY, VEHICLE, H, K
 from .sessions import ManagedSession, SessionConfig, create_session
 from .trust import TrustConfig
@@ -114,6 +114,10 @@ class OnnxPredictor:
         self._actions = np.zeros((max_batch, H, COMMAND_DIM), np.float32)
         self._out = np.zeros((max_batch, H, s), np.float32)
         self.token_split: TokenSplit | None = None
+        self.gru_split: GruSplitSessions | None = None
+        #: Tokens computed since start: "whole" over the 16 rows, "rest" from a prepared prefix's state.
+        self.token_runs = {"whole": 0, "rest": 0}
+        self._prefix_rows = 0  # rows of the prepared prefix (prepare_history); 0: none prepared
         self.min_shard = min_shard
         self._workers = [ShardWorker(f"{session.name}-shard{i}") for i in range(1, shards)]
         self.balance_rate = balance_rate
@@ -214,6 +218,49 @@ class OnnxPredictor:
             raise ValueError(f"{self.session.name}: the split graph differs from the full graph "
                              f"(max {float(np.nanmax(np.abs(got - want)))})")
 
+    def use_gru_split(self, gru: "GruSplitSessions", checks: int = 3, seed: int = 0) -> bool:
+        """Let prepare_history run the token's GRU over the first rows of a coming history (after
+        use_token_split). Checked first on ``checks`` random histories (and every prefix length):
+        prefix then rest must give the token part's tensors, else the split is not used (the graph's
+        rows are then not computed row by row before the GRU) and False is returned."""
+        if self.token_split is None:
+            raise ValueError(f"{self.session.name}: use_gru_split needs the token split first")
+        tok, rng = self.token_split.token.session, np.random.default_rng(seed)
+        names = list(self.token_split.frontier)
+        for _ in range(checks):
+            h = rng.standard_normal(self._history.shape).astype(np.float32)
+            want = tok.run(names, {"history": h})
+            for n in range(1, HISTORY):
+                state = gru.prefix.session.run([gru.state_out], {"history": h[:, :n]})[0]
+                got = gru.suffix.session.run(names, {"history": h[:, n:], gru.state_in: state})
+                if not all(np.allclose(a, b, rtol=1e-5, atol=1e-6) for a, b in zip(got, want)):
+                    return False
+        self._prefix_seen = np.zeros((1, HISTORY - 1, self._history.shape[2]), np.float32)
+        self._prefix_state = np.zeros((1, 1, gru.hidden), np.float32)
+        self._rest = np.zeros_like(self._history)
+        self.gru_split = gru
+        return True
+
+    def prepare_history(self, rows: np.ndarray) -> bool:
+        """rows (n, S+13), 1 ≤ n < 16: the first rows of a history to come, already seen (the next
+        decision's, K steps on, begins with this one's last 16 − K). Runs the token's GRU over them
+        now, between decisions, so that an imagine() whose history begins with exactly these rows
+        runs it over the others only (the same token: the same recurrence, cut at its state). A
+        history that begins otherwise computes its token whole. False, and nothing done, without
+        the GRU split."""
+        gru = self.gru_split
+        if gru is None:
+            return False
+        n = rows.shape[0]
+        if not 1 <= n < HISTORY or rows.shape[1:] != self._history.shape[2:]:
+            raise ValueError(f"rows {rows.shape}: need (1..{HISTORY - 1}, {self._history.shape[2]})")
+        self._prefix_rows = 0  # until its state is computed
+        seen = self._prefix_seen[:, :n]
+        seen[0] = rows
+        self._prefix_state[:] = gru.prefix.session.run([gru.state_out], {"history": seen})[0]
+        self._prefix_rows = n
+        return True
+
     def imagine(self, state: np.ndarray, history: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """state (S,), history (16, S+13), actions (B, 20, 13) → states (B, 20, S).
 
@@ -243,11 +290,21 @@ class OnnxPredictor:
         if not (self._token_valid and np.array_equal(self._history[0], history)):
             self._token_valid = False
             self._history[0] = history
-            tb = self._token_binding
-            tb.bind_cpu_input("history", self._history)
-            for name, buf in zip(split.frontier, self._token_out):
-                tb.bind_output(name, "cpu", 0, np.float32, list(buf.shape), buf.ctypes.data)
-            split.token.session.run_with_iobinding(tb)
+            n = self._prefix_rows
+            if n and np.array_equal(self._prefix_seen[0, :n], history[:n]):
+                gru, rest = self.gru_split, self._rest[:, n:]
+                rest[0] = history[n:]
+                outs = gru.suffix.session.run(list(split.frontier), {"history": rest, gru.state_in: self._prefix_state})
+                for buf, x in zip(self._token_out, outs):
+                    buf[:] = x
+                self.token_runs["rest"] += 1
+            else:
+                tb = self._token_binding
+                tb.bind_cpu_input("history", self._history)
+                for name, buf in zip(split.frontier, self._token_out):
+                    tb.bind_output(name, "cpu", 0, np.float32, list(buf.shape), buf.ctypes.data)
+                split.token.session.run_with_iobinding(tb)
+                self.token_runs["whole"] += 1
             self._token_valid = True
         self._run_sharded(split.rollout.session, self._rollout_bindings,
                           {"state": self._state, **dict(zip(split.frontier, self._token_out))}, acts, out)
@@ -262,16 +319,43 @@ class TokenSplit:
     token: ManagedSession
     rollout: ManagedSession
     frontier: tuple[str, ...]
+    #: The token part cut again at its GRU (Predictor.prepare_history), where it has that form.
+    gru: GruSplitSessions | None = None
 
 
-def token_split_sessions(model: bytes, config: SessionConfig, name: str) -> TokenSplit | None:
-    """The two sessions of a split predictor, or None when the graph has no history-only part."""
+@dataclass(frozen=True)
+class GruSplitSessions:
+    """A token graph cut at its GRU's initial state (graph_split.split_at_gru): prefix (the first
+    rows → the GRU's state after them) and suffix (the other rows + that state → the token)."""
+
+    prefix: ManagedSession
+    suffix: ManagedSession
+    state_in: str
+    state_out: str
+    hidden: int
+
+
+def gru_split_sessions(token_model: bytes, config: SessionConfig, name: str) -> GruSplitSessions | None:
+    """The two sessions of a token graph cut at its GRU, or None when it has no such cut; warmed up
+    with the rows a decision K steps after the last shares with it (16 − K) and the K new ones."""
+    cut = split_at_gru(token_model)
+    if cut is None:
+        return None
+    prefix = create_session(cut.prefix_model, config, name=f"{name}_gru_prefix", warmup_dims={ROWS: HISTORY - K})
+    suffix = create_session(cut.suffix_model, config, name=f"{name}_gru_rest", warmup_dims={ROWS: K})
+    return GruSplitSessions(prefix, suffix, cut.state_in, cut.state_out, cut.hidden)
+
+
+def token_split_sessions(model: bytes, config: SessionConfig, name: str, gru: bool = True) -> TokenSplit | None:
+    """The two sessions of a split predictor, or None when the graph has no history-only part;
+    gru: also the token part's cut at its GRU (gru_split_sessions), where it has one."""
     split = split_at_history(model)
     if split is None:
         return None
     token = create_session(split.token_model, config, name=f"{name}_token")
     rollout = create_session(split.rollout_model, replace(config, warmup_runs=0), name=f"{name}_rollout")
-    return TokenSplit(token, rollout, split.frontier)
+    return TokenSplit(token, rollout, split.frontier,
+                      gru_split_sessions(split.token_model, config, name) if gru else None)
 
 
 class OnnxEstimator:
@@ -374,12 +458,14 @@ def trust_from_manifest(manifest: dict) -> TrustConfig:
 
 def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_batch: int = 256,
                          warmup_batch: int = 128, token_split: bool = True,
-                         shards: int = DEFAULT_SHARDS) -> Networks:
+                         shards: int = DEFAULT_SHARDS, history_prefix: bool = True) -> Networks:
     """Sessions for a verified bundle (aquawam_edge.bundle.Bundle: ``model_path(role, state_dim)``,
     ``candidates`` [N, 20, 13], ``manifest``), all through sessions.create_session.
 
     token_split: run each predictor cut at its token, so the token is computed once per decision
-    (falls back to the whole graph when the graph has no such cut). shards: the predictors' batch
+    (falls back to the whole graph when the graph has no such cut). history_prefix: with the token
+    split, let the predictors run the token's GRU over the rows a coming history shares with the last
+    one ahead of time (OnnxPredictor.prepare_history, Planner.prepare). shards: the predictors' batch
     shards (OnnxPredictor), with config.intra_op_threads = 1 one core each."""
 
     def make(role: str, dim: int, free: int):
@@ -389,9 +475,11 @@ def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_ba
         pred = OnnxPredictor(make("predictor", dim, free), dim, max_batch, shards=shards)
         if token_split:
             split = token_split_sessions(Path(bundle.model_path("predictor", dim)).read_bytes(), config,
-                                         f"predictor_{dim}")
+                                         f"predictor_{dim}", gru=history_prefix)
             if split is not None:
                 pred.use_token_split(split, config.warmup_runs, free)
+                if split.gru is not None:
+                    pred.use_gru_split(split.gru)
         return pred
 
     heads = {f.state_dim: OnnxActionHead(make("amortized_policy", f.state_dim, 1), f.state_dim)

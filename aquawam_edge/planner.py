@@ -182,6 +182,7 @@ class Planner:
         self._was_blind = False
         self._object_ned: np.ndarray | None = None
         self._p_last, self._close_last = float("nan"), False
+        self._imagined: tuple | None = None  # (predictor, the history it imagined with): prepare()'s
 
     # -- the decision ------------------------------------------------------------------------
     def decide(self, obs: Observation) -> Decision:
@@ -189,6 +190,7 @@ class Planner:
         started = time.monotonic()
         t0 = time.perf_counter()
         self.events["decisions"] += 1
+        self._imagined = None
         c = self.config
         dt = float(obs.dt_s) if np.isfinite(obs.dt_s) else K * DT_S
         self._dvl_age = min(self._dvl_age + max(0, round(dt / DT_S)), H)  # steps into the last DVL plan
@@ -262,11 +264,19 @@ class Planner:
                         blind, alpha, self._p_last, self._close_last, "", started, adjusted)
 
     def prepare(self) -> None:
-        """The next decision's work that needs no observation (the cruise set's random draws,
-        CruiseCandidates.prepare), done now: call it after a decision is published, in the time
-        before the next one. Optional: a decision does what was not prepared itself, with the same
-        result."""
+        """The next decision's work that needs no new observation, done now: call it after a
+        decision is published, in the time before the next one. The cruise set's random draws
+        (CruiseCandidates.prepare), and the token's GRU over the rows the next decision's history
+        will begin with if it comes K steps on, as the plan's cadence has it: this one's last
+        16 − K (a predictor's prepare_history, where it has one). Optional: a decision does what was
+        not prepared itself, with the same result; a history that begins otherwise (an early
+        decision on a new goal, rows that blind flight fills anew) computes its token whole."""
         self.cruise.prepare()
+        if self._imagined is not None:
+            net, history = self._imagined
+            ahead = getattr(net, "prepare_history", None)
+            if ahead is not None:
+                ahead(history[K:])
 
     def forget_object(self) -> None:
         """Drop the anchored object (the task schema moved on); pulses resume when one is seen."""
@@ -351,6 +361,7 @@ class Planner:
             net, st, hist, s = self.full, self._state, self._history, S_FULL
         else:
             net, st, hist, s = self.vehicle, self._state[:S_VEH], self._hist_veh_from_full(), S_VEH
+        self._imagined = (net, hist)
         n = c.cruise.n_candidates
         self._p_last, self._close_last = float("nan"), False
         t = time.perf_counter()
@@ -385,6 +396,7 @@ class Planner:
         c, st = self.config, self._state
         t = time.perf_counter()
         delta = pulse_target_body(st[FULL.object_pos], c.pulse_score)
+        self._imagined = (self.full, self._history)
         if c.pulse.n_trims and not self._trim_decision(command, level, yaw_cmd, tilt_rad):
             return None
         a = self.pulses.build(delta, st[FULL.velocity], level, command[JOINT_TARGETS], self.trim_body, yaw_cmd)

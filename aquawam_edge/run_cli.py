@@ -108,6 +108,14 @@ class _PlannerSource:
         observation-free work (Planner.prepare)."""
         self.planner.prepare()
 
+    def token_runs(self) -> dict[str, int] | None:
+        """Tokens the predictors computed since start-up (OnnxPredictor.token_runs): whole over the 16
+        rows, or over the rest after the rows prepared between decisions; None without the counts."""
+        runs = [getattr(n, "token_runs", None) for n in (self.planner.vehicle, self.planner.full)]
+        if any(r is None for r in runs):
+            return None
+        return {k: sum(r[k] for r in runs) for k in runs[0]}
+
     def latency_ms(self) -> dict[str, float]:
         tot = np.array([t.total_ms for t in self.timings]) if self.timings else np.zeros(1)
         return {"decisions": len(self.timings), "p50_ms": float(np.percentile(tot, 50)),
@@ -331,8 +339,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"aquawam run: {exc}") from None
     finally:
         bridge.close()
-    report = {"latency": source.latency_ms(), "modes": source.modes, "late_plans": bridge.late_plans,
-              "replans": bridge.replans, "done": done()}
+    report = {"latency": source.latency_ms(), "modes": source.modes, "token_runs": source.token_runs(),
+              "late_plans": bridge.late_plans, "replans": bridge.replans, "done": done()}
     if dvl is not None:
         report["dvl"] = {"reconnects": dvl.reconnects, "disconnects": dvl.disconnects,
                          "connect_failures": dvl.connect_failures}

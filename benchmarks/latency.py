@@ -3,19 +3,24 @@ PyTorch eager, interleaved in one process (issue 5 item 6, DESIGN.md §12).
 
 Workloads: a two-round cruise decision (2 × 128 candidates, S = 19), a pulse decision (101 candidates,
 S = 35, the outcome head on the chosen future), and imagine() alone at B = 1 … 1024. Each decision
-sees a history it has not just seen (they cycle through N_HISTORIES), so it computes its disturbance
-token once, as a vehicle's every decision does, and both frameworks share it between a decision's
-imagine calls (benchmarks.torch_eager.TorchPredictor does as the onnxruntime split at the token
-does); imagine() alone runs on one history, its token computed once, as a decision's second
-round. (Before 2026-12-15 19:13 the decisions repeated one observation: onnxruntime's token was
-never recomputed while torch's was, twice per decision.) Each is run
+sees a history it has not seen, K steps on from the last one's as a vehicle's next decision is (they
+cycle through N_HISTORIES windows of one slow descent, ``rolling_histories``), so it computes its
+disturbance token once, as a vehicle's every decision does, and both frameworks share it between a
+decision's imagine calls (benchmarks.torch_eager.TorchPredictor does as the onnxruntime split at the
+token does). Its first 16 − K rows are the last decision's last ones, so the GRU over them is run by
+the ``prepare()`` after the last decision (below) where the predictor can (both frameworks can); the
+JSON's ``token_runs`` counts the tokens computed whole and from such a prefix. imagine() alone runs
+on one history, its token computed once, as a decision's second round. (Before 2026-12-15 19:13 the
+decisions repeated one observation: onnxruntime's token was never recomputed while torch's was,
+twice per decision; until 20:30 they cycled through 8 histories that shared no rows.) Each is run
 ``--warmup`` times, then ``--runs`` times with onnxruntime and torch alternating (call by call, or in
 blocks of ``--block`` calls; their order swapped every block); p50/p95/p99/max are over the timed runs
 (time.perf_counter). The ratio comes from these interleaved runs; the decisions and imagine at
 B = 128 are then timed again with onnxruntime alone (``alone`` in the JSON), as on a vehicle, where no
 second framework's weights go through the caches between two decisions. After each decision its
 planner's ``prepare()`` runs untimed, as the runtime runs it after publishing a decision (the next
-decision's random draws, aquawam_edge.planner.Planner.prepare). The fp32 matmul peak is measured first, before the runtime's sessions exist,
+decision's random draws and the GRU over the rows its history will share,
+aquawam_edge.planner.Planner.prepare). The fp32 matmul peak is measured first, before the runtime's sessions exist,
 and again after the last workload; the higher of the two
 is the peak the FLOP rates are a fraction of (this host's speed drifts over a run's minutes, and the
 higher peak gives the lower, safer fraction). The predictor's FLOPs are counted from its weight shapes.
@@ -68,6 +73,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-torch", action="store_true", help="skip the PyTorch eager column")
     p.add_argument("--no-token-split", action="store_true",
                    help="run the predictors as whole graphs (token recomputed in every imagine call)")
+    p.add_argument("--no-history-prefix", action="store_true",
+                   help="compute every decision's token over all 16 rows, not from the GRU state over the rows "
+                        "it shares with the last decision's history (prepared between decisions)")
     p.add_argument("--gap-ms", type=nonnegative_float, default=2.0,
                    help="untimed pause before each timed call, ms (default 2; see measure())")
     p.add_argument("--block", type=positive_int, default=1,
@@ -127,23 +135,23 @@ def scene(object_visible: bool) -> "Observation":  # noqa: F821
                        object_visible=object_visible)
 
 
-#: Decisions cycle through this many observations whose histories differ (HISTORY_STEP_M apart in the
-#: depth channel of every row): each decision then computes its token, as every decision of a
-#: vehicle does; the same observation again would find the token of its history already computed.
-N_HISTORIES = 8
+#: Decisions cycle through this many observations, K steps apart along one slow descent (each row
+#: HISTORY_STEP_M deeper than the one before): each decision then computes its token, as every
+#: decision of a vehicle does (the same observation again would find the token of its history already
+#: computed), and shares its first 16 − K rows with the last decision's history, as a vehicle's next
+#: decision does, except at the cycle's wrap (one decision in N_HISTORIES, as a goal change would).
+N_HISTORIES = 64
 HISTORY_STEP_M = 1e-3
 
 
-def with_fresh_histories(obs, n: int = N_HISTORIES) -> list:
-    """``obs`` n times, the i-th with every history row's depth i · HISTORY_STEP_M deeper."""
+def rolling_histories(obs, n: int = N_HISTORIES) -> list:
+    """``obs`` n times, the i-th with the history rows [K i, K i + 16) of a descent that starts at
+    ``obs``'s first history row and goes HISTORY_STEP_M deeper every row."""
     from dataclasses import replace
 
-    out = []
-    for i in range(n):
-        h = obs.history.copy()
-        h[:, FULL.depth] += np.float32(i * HISTORY_STEP_M)
-        out.append(replace(obs, history=h))
-    return out
+    rows = np.repeat(obs.history[:1], K * (n - 1) + HISTORY, axis=0)
+    rows[:, FULL.depth] += (np.arange(rows.shape[0]) * HISTORY_STEP_M).astype(np.float32)
+    return [replace(obs, history=rows[K * i: K * i + HISTORY].copy()) for i in range(n)]
 
 
 def cycling(planner, observations: list):
@@ -206,7 +214,14 @@ def stats(ms: np.ndarray, cpu_ms: np.ndarray | None = None) -> dict[str, float]:
     return out
 
 
-def _torch_networks(bundle, nets, threads: int) -> tuple[dict | None, str, dict]:
+def token_runs(nets, since: dict | None = None) -> dict[str, int]:
+    """Tokens the two onnxruntime predictors computed, whole and from a prepared prefix
+    (OnnxPredictor.token_runs, warm-up runs included), in all or since an earlier count."""
+    now = {k: nets.vehicle.token_runs[k] + nets.full.token_runs[k] for k in nets.vehicle.token_runs}
+    return {k: v - (since or {}).get(k, 0) for k, v in now.items()}
+
+
+def _torch_networks(bundle, nets, threads: int, history_prefix: bool = True) -> tuple[dict | None, str, dict]:
     """Torch eager twins of the predictors and the outcome head, parity-checked; (None, reason, {}) if not."""
     try:
         import torch
@@ -216,8 +231,8 @@ def _torch_networks(bundle, nets, threads: int) -> tuple[dict | None, str, dict]
     except ImportError as exc:
         return None, f"torch eager skipped: {exc.name} is not installed (pip install 'aquawam-edge[train]')", {}
     torch.set_num_threads(threads)
-    twins = {"vehicle": TorchPredictor(predictor_from_onnx(bundle.model_path("predictor", VEHICLE.dim))),
-             "full": TorchPredictor(predictor_from_onnx(bundle.model_path("predictor", FULL.dim))),
+    twins = {"vehicle": TorchPredictor(predictor_from_onnx(bundle.model_path("predictor", VEHICLE.dim)), history_prefix),
+             "full": TorchPredictor(predictor_from_onnx(bundle.model_path("predictor", FULL.dim)), history_prefix),
              "outcome": TorchOutcome(outcome_from_onnx(bundle.model_path("outcome", FULL.dim)))}
     errs = {"predictor_19": parity(nets.vehicle, twins["vehicle"]), "predictor_35": parity(nets.full, twins["full"])}
     bad = {k: v for k, v in errs.items() if not v <= PARITY_TOL}
@@ -253,15 +268,15 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         peak = matmul_peak_gflops(args.threads, reps=3 if args.quick else 5)  # before the runtime's sessions
         config = SessionConfig(intra_op_threads=intra, inter_op_threads=1)
         nets = networks_from_bundle(bundle, config, max_batch=max(batches), token_split=not args.no_token_split,
-                                    shards=args.shards)
+                                    shards=args.shards, history_prefix=not args.no_history_prefix)
         twins, torch_note, parity_errs = (None, "torch eager skipped (--no-torch)", {}) if args.no_torch else \
-            _torch_networks(bundle, nets, args.threads)
+            _torch_networks(bundle, nets, args.threads, not args.no_history_prefix)
         flops = {b: predictor_flops(bundle.model_path("predictor", VEHICLE.dim), b, H // K) for b in batches}
 
         ort_planner = _planner(nets.vehicle, nets.full, nets, nets.outcome)
         torch_planner = _planner(twins["vehicle"], twins["full"], nets, twins["outcome"]) if twins else None
         cruise, pulse = scene(False), scene(True)
-        cruises, pulses = with_fresh_histories(cruise), with_fresh_histories(pulse)
+        cruises, pulses = rolling_histories(cruise), rolling_histories(pulse)
         n_pulse = 1 + ort_planner.pulses.config.per_direction * ort_planner.pulses.select_directions(
             pulse.state[FULL.object_pos] - (0.0, 0.0, ort_planner.config.pulse_score.target_above_m),
             pulse.state[FULL.velocity])
@@ -294,8 +309,10 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         for k, (name, (ort_fn, torch_fn)) in enumerate(workloads.items()):
             print(f"bench [{k + 1}/{len(workloads)}] {name}", file=sys.stderr, flush=True)  # a full run takes minutes
             fns = {"onnxruntime": ort_fn, **({"torch": torch_fn} if torch_fn else {})}
+            before = token_runs(nets)
             times = measure(fns, runs, warmup, args.gap_ms * 1e-3, args.block, after(name))
             entry = stats(*times["onnxruntime"])
+            entry["token_runs"] = token_runs(nets, before)
             t = stats(*times["torch"]) if "torch" in times else None
             entry["torch_eager_p50_ms"] = t["p50_ms"] if t else None
             entry["torch_eager_p99_ms"] = t["p99_ms"] if t else None
@@ -315,8 +332,10 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         for name in ALONE if twins else ():
             print(f"bench [alone] {name}", file=sys.stderr, flush=True)
             entry = results[name]
+            before = token_runs(nets)
             entry["alone"] = stats(*measure({"onnxruntime": workloads[name][0]}, runs, warmup, args.gap_ms * 1e-3,
                                             after=after(name))["onnxruntime"])
+            entry["alone"]["token_runs"] = token_runs(nets, before)
             if "gflop" in entry:
                 entry["alone"]["gflops"] = entry["gflop"] / (entry["alone"]["p50_ms"] * 1e-3)
         machine["load_average_1min_end"] = machine_info().get("load_average_1min")
@@ -340,6 +359,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             "machine": machine,
             "providers": list(nets.vehicle.session.providers),
             "token_split": nets.vehicle.token_split is not None,
+            "history_prefix": nets.vehicle.gru_split is not None,
             # each shard's measured speed relative to the caller's at the end (OnnxPredictor.cut)
             "part_speed": {"predictor_19": nets.vehicle.part_speed.round(3).tolist(),
                            "predictor_35": nets.full.part_speed.round(3).tolist()},
@@ -369,7 +389,8 @@ def table(doc: dict) -> str:
              f"(global pool {th['global_pool']}), {th.get('shards', 1)} shard(s)"
              + (f" (part speeds {doc['part_speed']['predictor_19']} / {doc['part_speed']['predictor_35']})"
                 if doc.get("part_speed") and th.get("shards", 1) > 1 else "")
-             + f"; token split {doc['token_split']}; {doc['torch_eager']['note']}",
+             + f"; token split {doc['token_split']}, history prefix {doc.get('history_prefix')}; "
+             f"{doc['torch_eager']['note']}",
              f"bundle: {doc['bundle']['source']}; {doc['runs']} runs after {doc['warmup']} warm-up, interleaved"
              f"{' in blocks of ' + str(doc['block']) if doc.get('block', 1) > 1 else ''}, {doc['gap_ms']} ms apart",
              f"fp32 matmul peak {doc['matmul_peak_gflops']:.0f} GFLOP/s ({doc['matmul']['size']}^3; "
@@ -393,6 +414,10 @@ def table(doc: dict) -> str:
                     if "peak_fraction" in a else "")
             lines.append(f"{name:<17}{a['p50_ms']:>8.2f}{a['p95_ms']:>8.2f}{a['p99_ms']:>8.2f}{a['max_ms']:>8.2f}"
                          f"{a['cpu_p50_ms']:>9.2f}{rate}")
+    runs = {n: e["token_runs"] for n, e in doc["workloads"].items() if n.endswith("_decision") and e.get("token_runs")}
+    if runs:
+        lines += ["", "onnxruntime tokens computed (warm-up included; whole over 16 rows / the rest after a "
+                      "prepared prefix): " + ", ".join(f"{n} {r['whole']} / {r['rest']}" for n, r in runs.items())]
     lines.append("")
     lines.append(f"guard ({doc['guard']['rule']}): {'ok' if doc['guard']['ok'] else 'FAILED'}")
     return "\n".join(lines)

@@ -121,9 +121,11 @@ class TorchPredictor:
 
     A module in the inference form computes its token part once per history (``residual_bias``),
     as the onnxruntime predictor's split at the token does (aquawam_edge.graph_split): a decision's
-    two rounds share it, a new history computes it again. The paper's form runs whole."""
+    two rounds share it, a new history computes it again. With ``history_prefix`` it also runs the
+    GRU over a coming history's first rows ahead (prepare_history), as the onnxruntime predictor
+    does (OnnxPredictor.prepare_history). The paper's form runs whole."""
 
-    def __init__(self, model) -> None:
+    def __init__(self, model, history_prefix: bool = True) -> None:
         import torch
 
         self._torch = torch
@@ -132,6 +134,29 @@ class TorchPredictor:
         self._split = hasattr(model, "residual_bias")
         self._history: np.ndarray | None = None
         self._bias = None
+        self._prefix_ok = self._split and history_prefix
+        self._prefix: tuple[np.ndarray, object] | None = None  # (rows, the GRU's state after them)
+
+    def _embedded(self, rows: np.ndarray):
+        m = self.model
+        return m.encoder.embed((self._torch.from_numpy(rows[None]) - m.history_mean) / m.history_std)
+
+    def prepare_history(self, rows: np.ndarray) -> bool:
+        """The GRU over the first rows of a coming history, ahead (OnnxPredictor.prepare_history)."""
+        if not self._prefix_ok:
+            return False
+        rows = np.array(rows, np.float32)
+        with self._torch.inference_mode():
+            _, state = self.model.encoder.gru(self._embedded(rows))
+        self._prefix = (rows, state)
+        return True
+
+    def _residual_bias(self, h: np.ndarray):
+        m, p = self.model, self._prefix
+        if p is not None and np.array_equal(p[0], h[: len(p[0])]):
+            _, state = m.encoder.gru(self._embedded(h[len(p[0]):]), p[1])
+            return self._torch.addmm(m.b1_res, m.encoder.head(state[-1]), m.w1_token)
+        return m.residual_bias(self._torch.from_numpy(h[None]))
 
     def imagine(self, state: np.ndarray, history: np.ndarray, actions: np.ndarray) -> np.ndarray:
         t = self._torch
@@ -142,7 +167,7 @@ class TorchPredictor:
             if not self._split:
                 return self.model(s, t.from_numpy(h[None]), a).numpy()
             if self._history is None or not np.array_equal(self._history, h):
-                self._bias = self.model.residual_bias(t.from_numpy(h[None]))
+                self._bias = self._residual_bias(h)
                 self._history = h.copy()
             return self.model.rollout(s, a, self._bias).numpy()
 

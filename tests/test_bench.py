@@ -63,6 +63,20 @@ def test_bench_json_has_every_workload_with_finite_percentiles(bench):
     assert "alone" not in doc["workloads"]["imagine_b32"]
 
 
+def test_bench_decisions_take_their_tokens_from_the_prepared_prefix(bench):
+    """Each decision computes its token, and all but the first of a workload (its predictor last
+    prepared another history) and those at the cycle's wrap do it from the prefix prepared after
+    the decision before."""
+    doc, stdout = bench
+    assert doc["history_prefix"] is True and "history prefix True" in stdout
+    for name in DECISIONS:
+        for runs in (doc["workloads"][name]["token_runs"], doc["workloads"][name]["alone"]["token_runs"]):
+            calls = doc["runs"] + doc["warmup"]
+            assert runs["whole"] + runs["rest"] == calls  # one token per decision
+            assert 1 <= runs["whole"] <= 2 and runs["rest"] >= calls - 2
+    assert "tokens computed" in stdout
+
+
 def test_bench_json_records_peak_flops_machine_providers_and_threads(bench):
     doc, _ = bench
     assert _finite_positive(doc["matmul_peak_gflops"]) and _finite_positive(doc["imagine_b128_gflops"])
@@ -100,20 +114,27 @@ def test_measure_interleaves_the_frameworks_in_blocks_swapping_their_order():
         measure({"a": lambda: None}, runs=2, warmup=0, block=0)
 
 
-def test_decision_workloads_see_a_new_history_every_call():
-    """Every decision of a vehicle has a history it has not seen: the bench's decisions cycle
-    through observations that differ in their histories alone, so each computes its token."""
-    from aquawam_edge.layout import FULL
-    from benchmarks.latency import N_HISTORIES, cycling, scene, with_fresh_histories
+def test_decision_workloads_see_a_new_history_every_call_k_steps_on_from_the_last():
+    """Every decision of a vehicle has a history it has not seen, and the next one K steps on shares
+    its first 16 − K rows with it: the bench's decisions cycle through such windows of one descent
+    (only the depth channel changes), so each computes its token, from the prepared prefix where
+    the predictor has one."""
+    from aquawam_edge.layout import FULL, HISTORY, K
+    from benchmarks.latency import N_HISTORIES, cycling, rolling_histories, scene
 
     obs = scene(False)
-    cycle = with_fresh_histories(obs)
+    cycle = rolling_histories(obs)
     assert len(cycle) == N_HISTORIES
     assert len({o.history.tobytes() for o in cycle}) == N_HISTORIES
     others = np.ones(obs.history.shape[1], bool)
     others[FULL.depth] = False
     assert all(np.array_equal(o.state, obs.state) and np.array_equal(o.history[:, others], obs.history[:, others])
                for o in cycle)
+    depth = cycle[0].history[:, FULL.depth] - obs.history[0, FULL.depth]  # a descent, 1 mm a row
+    np.testing.assert_allclose(depth, np.arange(HISTORY) * 1e-3, atol=1e-6)
+    for a, b in zip(cycle, cycle[1:]):
+        np.testing.assert_array_equal(a.history[K:], b.history[:HISTORY - K])
+        assert not np.array_equal(a.history[-K:], b.history[-K:])
 
     class Seen:
         def __init__(self):

@@ -146,3 +146,28 @@ def test_export_can_keep_the_papers_form_for_comparison(tmp_path):
     assert X.export_predictor(m, path, inference_form=False) <= X.PARITY_TOL
     names = {i.name for i in onnx.load(str(path)).graph.initializer}
     assert "f_nom.0.weight" in names and "w1_nom" not in names
+
+
+def test_torch_twin_runs_the_gru_ahead_over_a_prepared_prefix(tmp_path):
+    """As OnnxPredictor.prepare_history: the GRU over the rows a coming history begins with, then
+    over the rest, gives the whole module's states; a history that begins otherwise computes its
+    token whole; without history_prefix nothing is prepared."""
+    S = L.VEHICLE.dim
+    m, path = _trained_like(S), tmp_path / "p.onnx"
+    X.export_predictor(m, path)
+    twin = predictor_from_onnx(path)
+    state, history, actions = (a.numpy() for a in _inputs(m, S, 5))
+    nxt = np.concatenate([history[0, L.K:], history[0, :L.K] + 0.05])  # K steps on
+    calls = []
+    bias = twin.residual_bias
+    twin.residual_bias = lambda h: (calls.append(1), bias(h))[1]
+    p = TorchPredictor(twin)
+    assert p.prepare_history(history[0, L.K:])
+    got = p.imagine(state[0], nxt, actions)
+    assert calls == []  # not the whole token part
+    with torch.no_grad():
+        want = twin.rollout(torch.from_numpy(state), torch.from_numpy(actions), bias(torch.from_numpy(nxt[None])))
+    assert np.max(np.abs(got - want.numpy())) <= 1e-6
+    p.imagine(state[0], history[0], actions)  # begins otherwise
+    assert calls == [1]
+    assert not TorchPredictor(twin, history_prefix=False).prepare_history(history[0, L.K:])

@@ -179,3 +179,97 @@ def test_a_shard_workers_error_reaches_the_caller():
     w.close()
     with pytest.raises(RuntimeError, match="closed"):
         w.start(lambda: None)
+
+
+# --- the token part cut again at its GRU (split_at_gru, OnnxPredictor.prepare_history) -----------
+
+def _nets(bundle_dir, **kw):
+    from aquawam_edge.bundle import load_bundle
+    from aquawam_edge.imagination import networks_from_bundle
+
+    return networks_from_bundle(load_bundle(bundle_dir), CPU_ONLY, **{"max_batch": 16, "warmup_batch": 8, **kw})
+
+
+def test_the_token_part_cuts_at_its_gru_and_other_graphs_do_not(bundle_dir):
+    from aquawam_edge.graph_split import split_at_gru
+
+    for dim in (VEHICLE.dim, FULL.dim):
+        token = split_at_history((bundle_dir / f"predictor_{dim}.onnx").read_bytes()).token_model
+        cut = split_at_gru(token)
+        assert cut is not None and cut.hidden == 16 and cut.state_in != cut.state_out
+    assert split_at_gru((bundle_dir / "outcome.onnx").read_bytes()) is None  # no history input
+    assert split_at_gru((bundle_dir / "estimator.onnx").read_bytes()) is None  # three GRUs, one per head
+
+
+@pytest.mark.parametrize("n", [1, 11, 15])
+def test_a_token_from_a_prepared_prefix_gives_the_whole_graphs_states(bundle_dir, n):
+    """The next decision's history begins with rows already seen: the GRU over them run ahead,
+    then over the rest, gives the token of all 16 rows, so the same states bit for bit."""
+    nets, whole = _nets(bundle_dir), _nets(bundle_dir, token_split=False)
+    for a, b in ((nets.vehicle, whole.vehicle), (nets.full, whole.full)):
+        assert a.gru_split is not None
+        s = a.state_dim
+        rng = np.random.default_rng(n)
+        rows = (0.3 * rng.standard_normal((16 + n, s + 13))).astype(np.float32)
+        state = rows[-1, :s].copy()
+        acts = rng.uniform(-1, 1, (12, H, 13)).astype(np.float32)
+        a.imagine(state, rows[:16], acts)  # the decision before: its token whole
+        assert a.prepare_history(rows[n:16])  # the 16 − n rows the next history, n steps on, shares
+        runs = dict(a.token_runs)
+        got = a.imagine(state, rows[n:], acts).copy()
+        assert a.token_runs == {"whole": runs["whole"], "rest": runs["rest"] + 1}
+        np.testing.assert_array_equal(got, b.imagine(state, rows[n:], acts))
+
+
+def test_a_history_that_begins_otherwise_computes_its_token_whole(bundle_dir):
+    nets, whole = _nets(bundle_dir), _nets(bundle_dir, token_split=False)
+    a, b = nets.vehicle, whole.vehicle
+    rng = np.random.default_rng(3)
+    hist = (0.3 * rng.standard_normal((16, VEHICLE.dim + 13))).astype(np.float32)
+    state, acts = hist[-1, :VEHICLE.dim].copy(), rng.uniform(-1, 1, (8, H, 13)).astype(np.float32)
+    assert a.prepare_history(hist[5:])
+    other = hist.copy()
+    other[2, 0] += 1e-3  # one number of the rows prepared differs
+    runs = dict(a.token_runs)
+    np.testing.assert_array_equal(a.imagine(state, other, acts), b.imagine(state, other, acts))
+    assert a.token_runs == {"whole": runs["whole"] + 1, "rest": runs["rest"]}
+    with pytest.raises(ValueError, match="rows"):
+        a.prepare_history(hist)  # all 16 rows: nothing is left for the decision to run
+    with pytest.raises(ValueError, match="rows"):
+        a.prepare_history(hist[5:, :10])
+
+
+def test_a_gru_cut_that_does_not_give_the_token_is_not_used(bundle_dir, tmp_path):
+    """use_gru_split checks the cut on numbers: a cut of another network's token part (here another
+    seed's) gives other tokens and is refused, and the predictor goes on computing tokens whole."""
+    from aquawam_edge.imagination import gru_split_sessions
+    from export.random_bundle import random_bundle
+
+    random_bundle(tmp_path / "other", seed=1, width=16, token_dim=4, fp16=False)
+    token = split_at_history((tmp_path / "other" / "predictor_19.onnx").read_bytes()).token_model
+    wrong = gru_split_sessions(token, CPU_ONLY, "other")
+    pred = _nets(bundle_dir, history_prefix=False).vehicle
+    assert pred.gru_split is None and not pred.prepare_history(np.zeros((11, VEHICLE.dim + 13), np.float32))
+    assert pred.use_gru_split(wrong) is False and pred.gru_split is None
+
+
+def test_decisions_k_steps_apart_take_their_tokens_from_the_prepared_prefix(bundle_dir):
+    """Planner.prepare after each decision runs the GRU over the rows the next decision's history,
+    K steps on, begins with: every later decision computes its token from there, and decides as a
+    planner that computes every token whole."""
+    from benchmarks.latency import rolling_histories, scene
+
+    for visible, mode in ((False, "cruise"), (True, "pulse")):
+        observations = rolling_histories(scene(visible), n=4)
+        nets, whole = _nets(bundle_dir, max_batch=128), _nets(bundle_dir, max_batch=128, history_prefix=False)
+        a, b = nets.planner(), whole.planner()
+        pred = nets.full if visible else nets.vehicle
+        before = dict(pred.token_runs)  # the warm-up's
+        for obs in observations:
+            da, db = a.decide(obs), b.decide(obs)
+            a.prepare(), b.prepare()
+            assert da.mode == db.mode == mode
+            np.testing.assert_array_equal(da.plan, db.plan)
+            np.testing.assert_array_equal(da.future, db.future)
+        assert pred.token_runs == {"whole": before["whole"] + 1, "rest": before["rest"] + len(observations) - 1}
+        assert (whole.full if visible else whole.vehicle).token_runs["rest"] == 0

@@ -290,6 +290,48 @@ def test_prepare_after_each_decision_changes_no_decision():
     np.testing.assert_array_equal(runs[0], runs[1])
 
 
+class AheadPredictor(ToyPredictor):
+    """A toy predictor that keeps what prepare_history was given (OnnxPredictor.prepare_history)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.prepared: list[np.ndarray] = []
+
+    def prepare_history(self, rows: np.ndarray) -> bool:
+        self.prepared.append(np.array(rows))
+        return True
+
+
+def test_prepare_gives_the_predictor_that_imagined_the_rows_the_next_history_shares():
+    """After a decision, the predictor it imagined with gets the last 16 − K rows of the history as
+    that predictor read it (the next decision, K steps on, begins with them); after a rejected
+    decision nothing is prepared."""
+    from aquawam_edge.layout import HISTORY, VEHICLE
+
+    S_FULL, S_VEH = FULL.dim, VEHICLE.dim
+
+    veh, full = AheadPredictor(19), AheadPredictor(35)
+    p, w = _make(vehicle=veh, full=full)
+    obs = w.observe((0.2, 0.0, 0.0))
+    assert p.decide(obs).mode == "cruise"
+    p.prepare()
+    assert len(veh.prepared) == 1 and not full.prepared
+    want = np.concatenate([obs.history[K:, :S_VEH], obs.history[K:, S_FULL:]], axis=1)
+    assert veh.prepared[0].shape == (HISTORY - K, S_VEH + 13)
+    np.testing.assert_array_equal(veh.prepared[0], want)
+    p, w = _make(object_world((0.05, 0.03, 0.03)), vehicle=veh, full=full)
+    obs = w.observe(object_visible=True)
+    assert p.decide(obs).mode == "pulse"
+    p.prepare()
+    assert len(full.prepared) == 1
+    np.testing.assert_array_equal(full.prepared[0], obs.history[K:])
+    bad = w.observe(object_visible=True)
+    bad.state[6] = np.nan
+    assert p.decide(bad).mode == "rejected"
+    p.prepare()
+    assert len(full.prepared) == 1 and len(veh.prepared) == 1
+
+
 def test_a_confident_outcome_head_cannot_close_outside_the_shared_window():
     class AlwaysHold:
         def p_hold(self, states):
