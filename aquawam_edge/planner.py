@@ -170,6 +170,8 @@ class Planner:
         self._scores = np.zeros(2 * c.cruise.n_candidates, np.float32)
         self._pulse_scores = np.zeros(c.pulse.max_candidates, np.float32)
         self.trim_body = np.zeros(3)  # the station-keeping trim within reach (candidates.PulseConfig)
+        self._trim_ready = False  # trim_body searched for the next pulse decision
+        self._trim_next: tuple | None = None  # the last pulse decision's inputs to the next trim search
         self._rest = np.zeros(S_FULL, np.float32)
         self._future = np.zeros((H, S_FULL), np.float32)
         self._plan = np.zeros((H, COMMAND_DIM), np.float32)
@@ -191,6 +193,8 @@ class Planner:
         t0 = time.perf_counter()
         self.events["decisions"] += 1
         self._imagined = None
+        if self._trim_next is not None:  # the last pulse decision's trim search, if prepare() did not run it
+            self._search_next_trim()
         c = self.config
         dt = float(obs.dt_s) if np.isfinite(obs.dt_s) else K * DT_S
         self._dvl_age = min(self._dvl_age + max(0, round(dt / DT_S)), H)  # steps into the last DVL plan
@@ -231,6 +235,7 @@ class Planner:
             timing = self._pulse_decision(command, level, yaw_cmd, yaw_err, max(abs(roll), abs(pitch)))
         else:
             self.trim_body[:] = 0.0
+            self._trim_ready = False
             timing = self._cruise_decision(command, vg, level, holding and known, yaw_err)
         if timing is None:
             return self._reject("rejected_output", "the predictor returned non-finite or out-of-range states",
@@ -265,13 +270,21 @@ class Planner:
 
     def prepare(self) -> None:
         """The next decision's work that needs no new observation, done now: call it after a
-        decision is published, in the time before the next one. The cruise set's random draws
-        (CruiseCandidates.prepare), and the token's GRU over the rows the next decision's history
-        will begin with if it comes K steps on, as the plan's cadence has it: this one's last
-        16 − K (a predictor's prepare_history, where it has one). Optional: a decision does what was
-        not prepared itself, with the same result; a history that begins otherwise (an early
-        decision on a new goal, rows that blind flight fills anew) computes its token whole."""
+        decision is published, in the time before the next one.
+
+        - The cruise set's random draws (CruiseCandidates.prepare).
+        - Within reach, the trim search for the next pulse decision (``_search_next_trim``, from
+          the state this decision's chosen future reaches K steps on).
+        - The token's GRU over the rows the next decision's history will begin with if it comes K
+          steps on, as the plan's cadence has it: this one's last 16 − K (a predictor's
+          prepare_history, where it has one).
+
+        Optional: a decision does what was not prepared itself, with the same result; a history
+        that begins otherwise (an early decision on a new goal, rows that blind flight fills anew)
+        computes its token whole."""
         self.cruise.prepare()
+        if self._trim_next is not None:
+            self._search_next_trim()
         if self._imagined is not None:
             net, history = self._imagined
             ahead = getattr(net, "prepare_history", None)
@@ -397,7 +410,10 @@ class Planner:
         t = time.perf_counter()
         delta = pulse_target_body(st[FULL.object_pos], c.pulse_score)
         self._imagined = (self.full, self._history)
-        if c.pulse.n_trims and not self._trim_decision(command, level, yaw_cmd, tilt_rad):
+        # The trim the last pulse decision searched for this one (see _search_next_trim); the first
+        # pulse decision in reach, or one after a failed search, searches from its own state first.
+        if c.pulse.n_trims and not self._trim_ready and not self._trim_decision(command[JOINT_TARGETS], level, yaw_cmd,
+                                                                                 tilt_rad):
             return None
         a = self.pulses.build(delta, st[FULL.velocity], level, command[JOINT_TARGETS], self.trim_body, yaw_cmd)
         x = self.full.imagine(st, self._history, a)
@@ -420,21 +436,41 @@ class Planner:
                                 f[:, :, fo.velocity], f[:, :, fo.angular_rate], self._lever, self._r_bg,
                                 None, f[:, :, fo.object_rot])
         self._gripper(command, level, yaw_cmd, yaw_err)
+        if c.pulse.n_trims:
+            self._trim_ready = False
+            self._trim_next = (command[JOINT_TARGETS].copy(), level.copy(), yaw_cmd, tilt_rad)
         t2 = time.perf_counter()
         return (t1 - t) * 1e3, 0.0, (t2 - t1) * 1e3
 
-    def _trim_decision(self, command: np.ndarray, level: np.ndarray, yaw_cmd: float = 0.0,
-                       tilt_rad: float = 0.0) -> bool:
+    def _search_next_trim(self) -> None:
+        """The trim search for the next pulse decision, from the state the last one's chosen future
+        reaches K steps on (where the next decision will start), with the last decision's history
+        and commands (still in the planner's buffers: it runs in prepare() or first thing in the
+        next decide(), with the same result). The trim is the slow part of station keeping (against
+        the current and the net buoyancy, candidates.PulseConfig), so it moves a decision ahead, off
+        the decision's path; the pulses are still chosen on the present state. A failed search (a
+        non-finite prediction) leaves the next pulse decision to search from its own state.
+
+        Measured: `aquawam eval --policy aquawam --tasks grasping --workers 2` grasped 463 of 480
+        against 467 with the search inside each decision from its own state (lost 15, gained 11,
+        p = 0.56; from the last decision's measured state instead of its prediction: 459, p = 0.20),
+        and the pulse decision is about 0.9 ms shorter (README "Latency")."""
+        joints, level, yaw_cmd, tilt = self._trim_next
+        self._trim_next = None
+        self._trim_ready = self._trim_decision(joints, level, yaw_cmd, tilt, self._future[K - 1])
+
+    def _trim_decision(self, joint_targets: np.ndarray, level: np.ndarray, yaw_cmd: float = 0.0,
+                       tilt_rad: float = 0.0, state: np.ndarray | None = None) -> bool:
         """Move the station-keeping trim (candidates.PulseConfig) to the variant under which the hull,
-        started at rest in the present state, is predicted to stay most at rest (mean ‖v̂‖² over the
-        last n_end steps, plus PulseConfig.trim_weight ‖trim‖²). From rest, so the hull's present
-        glide does not bias the trim toward braking it; the same history keeps the disturbance
-        token. False on a non-finite prediction."""
+        started at rest in ``state`` (default the present one), is predicted to stay most at rest
+        (mean ‖v̂‖² over the last n_end steps, plus PulseConfig.trim_weight ‖trim‖²). From rest, so
+        the hull's present glide does not bias the trim toward braking it; the same history keeps
+        the disturbance token. False on a non-finite prediction."""
         rest = self._rest
-        rest[:] = self._state
+        rest[:] = self._state if state is None else state
         rest[FULL.velocity] = 0.0
         rest[FULL.angular_rate] = 0.0
-        trims = self.pulses.build_trims(self.trim_body, level, command[JOINT_TARGETS], yaw_cmd)
+        trims = self.pulses.build_trims(self.trim_body, level, joint_targets, yaw_cmd)
         x = self.full.imagine(rest, self._history, trims)
         if not self._output_ok(x):
             return False

@@ -262,3 +262,82 @@ def test_pressed_jaws_tilting_the_hull_only_lighten_the_downward_trim(pitch, lig
 def test_press_tilt_must_be_positive():
     with pytest.raises(ValueError, match="press_tilt_rad"):
         PulseConfig(press_tilt_rad=0.0)
+
+
+class _Batches(ToyPredictor):
+    """The toy, keeping each imagine's batch size and the state it started from."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.batches: list[tuple[int, np.ndarray]] = []
+
+    def imagine(self, state, history, actions):
+        self.batches.append((actions.shape[0], np.array(state)))
+        return super().imagine(state, history, actions)
+
+
+def _grasp_run(prepare: bool, current_x: float = 0.1, n: int = 6):
+    s = rest_state()
+    s[FULL.object_pos] = (0.03, 0.01, 0.03)
+    w = ToyWorld(s)
+    full = _Batches(35)
+    p = Planner(ToyPredictor(19), full, play_library(), FakeEstimator(lambda: w.state[FULL.velocity]), FakeOutcome(),
+                PlannerConfig(grasp_p=1.0))
+    w.plant.current = full.current = np.array([current_x, 0.0, 0.0])  # the token would know it
+    plans, trims = [], []
+    for _ in range(n):
+        d = p.decide(w.observe(object_visible=True))
+        assert d.mode == "pulse"
+        trims.append(p.trim_body.copy())
+        if prepare:
+            p.prepare()
+        w.execute(d.commands)
+        plans.append(d.plan)
+    return np.stack(plans), np.stack(trims), full, p
+
+
+def test_the_next_trim_is_searched_between_decisions_from_the_predicted_state_with_or_without_prepare():
+    """Only the first pulse decision searches its trim itself; each later one uses the trim searched
+    after the last (in prepare(), or first thing in decide() when nobody prepared: the same plans),
+    from the state the last chosen future reaches K steps on, brought to rest."""
+    n_trims = PulseConfig().n_trims
+    a_plans, a_trims, a_full, a = _grasp_run(prepare=True)
+    b_plans, b_trims, b_full, _ = _grasp_run(prepare=False)
+    np.testing.assert_array_equal(a_plans, b_plans)
+    np.testing.assert_array_equal(a_trims, b_trims)
+    assert np.abs(a_trims[-1]).max() > 0, "the trim moved against the current"
+    sizes = [b for b, _ in a_full.batches]
+    assert sizes[0] == n_trims and sizes[1] != n_trims  # the first decision searched its own
+    assert sizes.count(n_trims) == 1 + 6  # and each prepare() the next one's
+    # After a decision and its prepare(): the last imagine was the trim search, from the future at step K.
+    from aquawam_edge.layout import K
+    b, start = a_full.batches[-1]
+    assert b == n_trims
+    want = a._future[K - 1].copy()
+    want[FULL.velocity], want[FULL.angular_rate] = 0.0, 0.0
+    np.testing.assert_array_equal(start, want)
+
+
+class _NaNTrims(_Batches):
+    """Non-finite futures for trim searches after the first (13 candidates)."""
+
+    def imagine(self, state, history, actions):
+        out = super().imagine(state, history, actions)
+        if actions.shape[0] == PulseConfig().n_trims and len(self.batches) > 1:
+            out[:] = np.nan
+        return out
+
+
+def test_a_failed_trim_search_between_decisions_leaves_the_next_decision_to_search_itself():
+    s = rest_state()
+    s[FULL.object_pos] = (0.03, 0.01, 0.03)
+    w = ToyWorld(s)
+    full = _NaNTrims(35)
+    p = Planner(ToyPredictor(19), full, play_library(), FakeEstimator(lambda: w.state[FULL.velocity]), FakeOutcome(),
+                PlannerConfig(grasp_p=1.0))
+    assert p.decide(w.observe(object_visible=True)).mode == "pulse"
+    p.prepare()  # the search for the next decision fails
+    d = p.decide(w.observe(object_visible=True))  # searches itself, and fails too: rejected as before
+    assert d.mode == "rejected" and p.events["rejected_output"] == 1
+    sizes = [b for b, _ in full.batches]
+    assert sizes.count(PulseConfig().n_trims) == 3
