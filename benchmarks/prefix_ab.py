@@ -1,0 +1,95 @@
+"""The decisions with and without the token's GRU run ahead over the rows a history shares with the
+last one, in one process, call by call.
+
+    .venv/bin/python -m benchmarks.prefix_ab [--bundle B] [--runs 300] [--warmup 20] [--json PATH]
+
+Two planners over the same bundle, one whose predictors prepare the next history's first 16 − K
+rows between decisions (OnnxPredictor.prepare_history, Planner.prepare) and one whose predictors
+compute every token over all 16 rows, decide on the same observations (`benchmarks.latency`'s
+scenes, K steps apart on one descent), alternating call by call with their order swapped every
+call, each followed untimed by its prepare(). The host's drift then falls on both alike, which
+`benchmarks.latency_ab` (separate processes, minutes apart) cannot promise for a change of a few
+tenths of a millisecond. Both planners must choose the same plans and futures, bit for bit, or it
+stops. Prints, and with ``--json`` writes, each workload's p50s, the median of the paired
+differences (with − without) and how many calls were faster.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from aquawam_edge.atomic import atomic_write_text
+from aquawam_edge.cli_args import count, positive_int
+
+
+def measure(bundle_path: Path, runs: int, warmup: int) -> dict:
+    from aquawam_edge.bundle import load_bundle
+    from aquawam_edge.imagination import networks_from_bundle
+    from aquawam_edge.sessions import SessionConfig
+    from benchmarks.latency import rolling_histories, scene
+
+    bundle = load_bundle(bundle_path)
+    config = SessionConfig(intra_op_threads=1, inter_op_threads=1)
+    nets = {on: networks_from_bundle(bundle, config, max_batch=256, history_prefix=on) for on in (True, False)}
+    if nets[True].vehicle.gru_split is None:
+        raise SystemExit(f"{bundle_path}: its predictors have no GRU to run ahead (graph_split.split_at_gru)")
+    planners = {on: n.planner() for on, n in nets.items()}
+    out = {}
+    for name, visible in (("cruise_decision", False), ("pulse_decision", True)):
+        observations = rolling_histories(scene(visible))
+        ms = {True: np.empty(runs), False: np.empty(runs)}
+        for i in range(warmup + runs):
+            obs = observations[i % len(observations)]
+            decided = {}
+            for on in ((True, False) if i % 2 == 0 else (False, True)):
+                t0 = time.perf_counter()
+                decided[on] = planners[on].decide(obs)
+                took = (time.perf_counter() - t0) * 1e3
+                planners[on].prepare()
+                if i >= warmup:
+                    ms[on][i - warmup] = took
+            a, b = decided[True], decided[False]
+            if not (a.mode == b.mode and np.array_equal(a.plan, b.plan) and np.array_equal(a.future, b.future)):
+                raise SystemExit(f"{name} call {i}: the planners decided differently ({a.mode}, {b.mode})")
+        diff = ms[True] - ms[False]
+        out[name] = {"p50_ms": float(np.median(ms[True])), "without_p50_ms": float(np.median(ms[False])),
+                     "median_change_ms": float(np.median(diff)), "faster_calls": int((diff < 0).sum()), "runs": runs}
+    out["token_runs"] = {str(on).lower(): {k: nets[on].vehicle.token_runs[k] + nets[on].full.token_runs[k]
+                                           for k in ("whole", "rest")} for on in nets}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from benchmarks.latency import shipped_bundle
+
+    p = argparse.ArgumentParser(prog="python -m benchmarks.prefix_ab", description=__doc__.splitlines()[0])
+    p.add_argument("--bundle", type=Path, default=None, help="model bundle (default: the shipped one)")
+    p.add_argument("--runs", type=positive_int, default=300, help="timed calls per workload and planner")
+    p.add_argument("--warmup", type=count, default=20, help="untimed calls first")
+    p.add_argument("--json", type=Path, default=None, help="write the results here")
+    args = p.parse_args(argv)
+    bundle = args.bundle or shipped_bundle()
+    if bundle is None:
+        raise SystemExit("no bundle in models/ and none given (--bundle)")
+    res = measure(bundle, args.runs, args.warmup)
+    for name in ("cruise_decision", "pulse_decision"):
+        r = res[name]
+        print(f"{name:<16} with {r['p50_ms']:.2f} ms, without {r['without_p50_ms']:.2f} ms (p50); median change "
+              f"{r['median_change_ms']:+.2f} ms, faster in {r['faster_calls']}/{r['runs']} calls; the same plans")
+    print(f"tokens (whole / from the prepared rows): with {res['token_runs']['true']['whole']} / "
+          f"{res['token_runs']['true']['rest']}, without {res['token_runs']['false']['whole']} / "
+          f"{res['token_runs']['false']['rest']}")
+    if args.json:
+        atomic_write_text(args.json, json.dumps(res, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
