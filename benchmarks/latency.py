@@ -12,7 +12,7 @@ the ``prepare()`` after the last decision (below) where the predictor can (both 
 JSON's ``token_runs`` counts the tokens computed whole and from such a prefix. imagine() alone runs
 on one history, its token computed once, as a decision's second round. (Before 2026-12-15 19:13 the
 decisions repeated one observation: onnxruntime's token was never recomputed while torch's was,
-twice per decision; until 20:30 they cycled through 8 histories that shared no rows.) Each is run
+twice per decision; until 19:50 they cycled through 8 histories that shared no rows.) Each is run
 ``--warmup`` times, then ``--runs`` times with onnxruntime and torch alternating (call by call, or in
 blocks of ``--block`` calls; their order swapped every block); p50/p95/p99/max are over the timed runs
 (time.perf_counter). The ratio comes from these interleaved runs; the decisions and imagine at
