@@ -48,15 +48,25 @@ def _sub(msg: bytes, number: int) -> bytes | None:
     return next((bytes(v) for n, w, v, _ in _fields(msg) if n == number and w == 2), None)
 
 
-def _float_value_info(name: str, dims: list[int | str] | None = None) -> bytes:
-    """ValueInfoProto {name, type: tensor(float), shape ``dims`` (an int fixed, a str symbolic) or unknown}."""
-    tensor_type = _varint(1 << 3 | 0) + _varint(_FLOAT)
+def _tensor_value_info(name: str, dims: list[int | str] | None = None, elem_type: int = _FLOAT) -> bytes:
+    """ValueInfoProto {name, type: tensor(elem_type, float by default), shape ``dims`` (an int fixed, a
+    str symbolic) or unknown}."""
+    tensor_type = _varint(1 << 3 | 0) + _varint(elem_type)
     if dims is not None:
         shape = b"".join(_bytes_field(1, _varint(1 << 3 | 0) + _varint(d) if isinstance(d, int)
                                       else _bytes_field(2, d.encode())) for d in dims)
         tensor_type += _bytes_field(2, shape)
     type_proto = _bytes_field(1, tensor_type)
     return _bytes_field(1, name.encode()) + _bytes_field(2, type_proto)
+
+
+def _elem_type(value_info: bytes) -> int:
+    """The element type of a tensor ValueInfoProto (TensorProto.DataType; float if not given)."""
+    t = _sub(value_info, 2)
+    t = _sub(t, 1) if t is not None else None
+    if t is None:
+        return _FLOAT
+    return next((v for n, w, v, _ in _fields(t) if n == 1 and w == 0), _FLOAT)
 
 
 def _dims(value_info: bytes) -> list[int | str | None] | None:
@@ -166,9 +176,9 @@ def split_at_history(model: bytes, history: str = "history") -> SplitGraph | Non
     if not frontier or history in frontier or any(deps.get(o) == only for o in g.outputs):
         return None
     token = g.build(g.needed(frontier), [g.inputs[history]],
-                    [_bytes_field(_OUTPUT, _float_value_info(t)) for t in frontier])
+                    [_bytes_field(_OUTPUT, _tensor_value_info(t)) for t in frontier])
     rest_inputs = [raw for name, raw in g.inputs.items() if name != history]
-    rollout = g.build(g.needed(g.outputs, set(frontier)), rest_inputs + [_bytes_field(_INPUT, _float_value_info(t))
+    rollout = g.build(g.needed(g.outputs, set(frontier)), rest_inputs + [_bytes_field(_INPUT, _tensor_value_info(t))
                                                                          for t in frontier], g.output_raw)
     return SplitGraph(token, rollout, tuple(frontier))
 
@@ -210,9 +220,10 @@ def split_at_gru(token_model: bytes, history: str = "history") -> GruSplit | Non
     dims = _dims(g.input_info[history])
     if dims is None or len(dims) != 3 or dims[0] != 1 or not isinstance(dims[2], int):
         return None
-    rows_input = _bytes_field(_INPUT, _float_value_info(history, [1, ROWS, dims[2]]))
+    rows = _tensor_value_info(history, [1, ROWS, dims[2]], _elem_type(g.input_info[history]))
+    rows_input = _bytes_field(_INPUT, rows)
     prefix = g.build(g.needed([state_out]), [rows_input],
-                     [_bytes_field(_OUTPUT, _float_value_info(state_out, [1, 1, hidden]))])
+                     [_bytes_field(_OUTPUT, _tensor_value_info(state_out, [1, 1, hidden]))])
     suffix = g.build(g.needed(g.outputs, {state_in}),
-                     [rows_input, _bytes_field(_INPUT, _float_value_info(state_in, [1, 1, hidden]))], g.output_raw)
+                     [rows_input, _bytes_field(_INPUT, _tensor_value_info(state_in, [1, 1, hidden]))], g.output_raw)
     return GruSplit(prefix, suffix, state_in, state_out, hidden)

@@ -115,6 +115,8 @@ class OnnxPredictor:
         self._out = np.zeros((max_batch, H, s), np.float32)
         self.token_split: TokenSplit | None = None
         self.gru_split: GruSplitSessions | None = None
+        #: Why prepare_history does nothing ("" while the GRU split is in use; networks_from_bundle's).
+        self.history_prefix_note = "not set up"
         #: Tokens computed since start: "whole" over the 16 rows, "rest" from a prepared prefix's state.
         self.token_runs = {"whole": 0, "rest": 0}
         self._prefix_rows = 0  # rows of the prepared prefix (prepare_history); 0: none prepared
@@ -218,23 +220,29 @@ class OnnxPredictor:
             raise ValueError(f"{self.session.name}: the split graph differs from the full graph "
                              f"(max {float(np.nanmax(np.abs(got - want)))})")
 
-    def use_gru_split(self, gru: "GruSplitSessions", checks: int = 3, seed: int = 0) -> bool:
+    #: The scales of the random histories use_gru_split checks the cut on: small ones leave the
+    #: GRU's gates unsaturated, large ones make the rows differ after the graph's normalisation.
+    CHECK_SCALES = (0.01, 1.0, 100.0)
+
+    def use_gru_split(self, gru: "GruSplitSessions", seed: int = 0) -> bool:
         """Let prepare_history run the token's GRU over the first rows of a coming history (after
-        use_token_split). Checked first on ``checks`` random histories (and every prefix length):
-        prefix then rest must give the token part's tensors, else the split is not used (the graph's
-        rows are then not computed row by row before the GRU) and False is returned."""
+        use_token_split). Checked first on random histories (CHECK_SCALES), cut where a decision K
+        steps after the last one cuts them (16 − K rows ahead, K after): prefix then rest must give
+        the token part's tensors bit for bit, so that a decision is the same whether its rows were
+        prepared or not; else the split is not used (the graph's rows are then not computed row by
+        row before the GRU, or not in the same arithmetic) and False is returned. Errors of the
+        sessions propagate (networks_from_bundle then does without the split)."""
         if self.token_split is None:
             raise ValueError(f"{self.session.name}: use_gru_split needs the token split first")
         tok, rng = self.token_split.token.session, np.random.default_rng(seed)
-        names = list(self.token_split.frontier)
-        for _ in range(checks):
-            h = rng.standard_normal(self._history.shape).astype(np.float32)
+        names, n = list(self.token_split.frontier), HISTORY - K
+        for scale in self.CHECK_SCALES:
+            h = (scale * rng.standard_normal(self._history.shape)).astype(np.float32)
             want = tok.run(names, {"history": h})
-            for n in range(1, HISTORY):
-                state = gru.prefix.session.run([gru.state_out], {"history": h[:, :n]})[0]
-                got = gru.suffix.session.run(names, {"history": h[:, n:], gru.state_in: state})
-                if not all(np.allclose(a, b, rtol=1e-5, atol=1e-6) for a, b in zip(got, want)):
-                    return False
+            state = gru.prefix.session.run([gru.state_out], {"history": h[:, :n]})[0]
+            got = gru.suffix.session.run(names, {"history": h[:, n:], gru.state_in: state})
+            if not all(np.array_equal(a, b) for a, b in zip(got, want)):
+                return False
         self._prefix_seen = np.zeros((1, HISTORY - 1, self._history.shape[2]), np.float32)
         self._prefix_state = np.zeros((1, 1, gru.hidden), np.float32)
         self._rest = np.zeros_like(self._history)
@@ -247,7 +255,8 @@ class OnnxPredictor:
         now, between decisions, so that an imagine() whose history begins with exactly these rows
         runs it over the others only (the same token: the same recurrence, cut at its state). A
         history that begins otherwise computes its token whole. False, and nothing done, without
-        the GRU split."""
+        the GRU split. The parts are warmed up and checked for n = 16 − K, the planner's (another n
+        is a new shape: with TensorRT, a new engine)."""
         gru = self.gru_split
         if gru is None:
             return False
@@ -321,6 +330,8 @@ class TokenSplit:
     frontier: tuple[str, ...]
     #: The token part cut again at its GRU (Predictor.prepare_history), where it has that form.
     gru: GruSplitSessions | None = None
+    #: Why ``gru`` is None ("" when it is not).
+    gru_note: str = ""
 
 
 @dataclass(frozen=True)
@@ -354,8 +365,14 @@ def token_split_sessions(model: bytes, config: SessionConfig, name: str, gru: bo
         return None
     token = create_session(split.token_model, config, name=f"{name}_token")
     rollout = create_session(split.rollout_model, replace(config, warmup_runs=0), name=f"{name}_rollout")
-    return TokenSplit(token, rollout, split.frontier,
-                      gru_split_sessions(split.token_model, config, name) if gru else None)
+    gru_split, note = None, "not asked for"
+    if gru:
+        try:
+            gru_split = gru_split_sessions(split.token_model, config, name)
+            note = "" if gru_split else "the token part has no GRU to cut (graph_split.split_at_gru)"
+        except Exception as exc:  # noqa: BLE001 — a graph the cut does not suit: the whole token, as before
+            note = f"the token part cut at its GRU does not run: {type(exc).__name__}: {exc}"
+    return TokenSplit(token, rollout, split.frontier, gru_split, note)
 
 
 class OnnxEstimator:
@@ -478,8 +495,15 @@ def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_ba
                                          f"predictor_{dim}", gru=history_prefix)
             if split is not None:
                 pred.use_token_split(split, config.warmup_runs, free)
+                pred.history_prefix_note = split.gru_note
                 if split.gru is not None:
-                    pred.use_gru_split(split.gru)
+                    try:
+                        ok = pred.use_gru_split(split.gru)
+                    except Exception as exc:  # noqa: BLE001 — as a cut that does not run: without it
+                        ok, why = False, f"{type(exc).__name__}: {exc}"
+                    else:
+                        why = "the cut at its GRU does not give the token part's tensors bit for bit"
+                    pred.history_prefix_note = "" if ok else why
         return pred
 
     heads = {f.state_dim: OnnxActionHead(make("amortized_policy", f.state_dim, 1), f.state_dim)

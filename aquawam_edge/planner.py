@@ -444,12 +444,14 @@ class Planner:
 
     def _search_next_trim(self) -> None:
         """The trim search for the next pulse decision, from the state the last one's chosen future
-        reaches K steps on (where the next decision will start), with the last decision's history
-        and commands (still in the planner's buffers: it runs in prepare() or first thing in the
-        next decide(), with the same result). The trim is the slow part of station keeping (against
-        the current and the net buoyancy, candidates.PulseConfig), so it moves a decision ahead, off
-        the decision's path; the pulses are still chosen on the present state. A failed search (a
-        non-finite prediction) leaves the next pulse decision to search from its own state.
+        reaches K steps on (where the next decision starts at the plan's cadence; an early decision
+        on a goal change, or a plan the attitude guard or a closing changed, starts elsewhere), with
+        the last decision's history, commands and tilt (still in the planner's buffers: it runs in
+        prepare() or first thing in the next decide(), with the same result). The trim is the slow
+        part of station keeping (against the current and the net buoyancy, candidates.PulseConfig),
+        so it moves a decision ahead, off the decision's path; the pulses are still chosen on the
+        present state. A failed search (a non-finite prediction), or a rejected decision (neutral
+        executed instead), leaves the next pulse decision to search from its own state.
 
         Measured: `aquawam eval --policy aquawam --tasks grasping --workers 2` grasped 463 of 480
         against 467 with the search inside each decision from its own state (lost 15, gained 11,
@@ -536,6 +538,8 @@ class Planner:
 
     def _reject(self, event: str, reason: str, t0: float, started: float, t_est: float, blind: bool) -> Decision:
         self.events[event] += 1
+        # Neutral is executed, not the plan: the next pulse decision searches its trim from its own state.
+        self._trim_ready, self._trim_next = False, None
         plan = np.tile(self._neutral, (H, 1))
         total = (time.perf_counter() - t0) * 1e3
         return Decision(np.full((H, S_FULL), np.nan, np.float32), plan[:K].copy(), plan,

@@ -83,6 +83,7 @@ class _PlannerSource:
         self.planner, self.deadline_s = planner, deadline_s
         self.monitor = monitor or LatencyMonitor()
         self.timings: list = []
+        self.prepare_ms: list[float] = []  # each idle()'s Planner.prepare, ms
         self.modes: dict[str, int] = {}
 
     @property
@@ -105,8 +106,11 @@ class _PlannerSource:
 
     def idle(self) -> None:
         """After the plan is handed over (the bridge's decision worker): the next decision's
-        observation-free work (Planner.prepare)."""
+        observation-free work (Planner.prepare), timed: a request that comes meanwhile (an early
+        decision on a goal change) waits for it."""
+        t0 = time.perf_counter()
         self.planner.prepare()
+        self.prepare_ms.append((time.perf_counter() - t0) * 1e3)
 
     def token_runs(self) -> dict[str, int] | None:
         """Tokens the predictors computed since start-up (OnnxPredictor.token_runs): whole over the 16
@@ -118,7 +122,9 @@ class _PlannerSource:
 
     def latency_ms(self) -> dict[str, float]:
         tot = np.array([t.total_ms for t in self.timings]) if self.timings else np.zeros(1)
-        return {"decisions": len(self.timings), "p50_ms": float(np.percentile(tot, 50)),
+        prep = np.array(self.prepare_ms) if self.prepare_ms else np.zeros(1)
+        return {"decisions": len(self.timings), "prepare_p50_ms": float(np.percentile(prep, 50)),
+                "prepare_max_ms": float(prep.max()), "p50_ms": float(np.percentile(tot, 50)),
                 "p99_ms": float(np.percentile(tot, 99)), "max_ms": float(tot.max())}
 
 

@@ -134,7 +134,8 @@ def _print(name: str, r: dict) -> None:
           f"{r['command_period_ms']['p50']:.1f}/{r['command_period_ms']['p99']:.1f} ms; late plans {r['late_plans']}, "
           f"replans {r['replans']}"
           + (f"; tokens whole/from the prepared rows {r['token_runs']['whole']}/{r['token_runs']['rest']}"
-             if r.get("token_runs") else ""))
+             if r.get("token_runs") else "")
+          + f"; prepare() between decisions p50/max {lat['prepare_p50_ms']:.1f}/{lat['prepare_max_ms']:.1f} ms")
 
 
 def run(args: argparse.Namespace) -> int:

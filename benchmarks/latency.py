@@ -360,6 +360,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             "providers": list(nets.vehicle.session.providers),
             "token_split": nets.vehicle.token_split is not None,
             "history_prefix": nets.vehicle.gru_split is not None,
+            "history_prefix_note": nets.vehicle.history_prefix_note,
             # each shard's measured speed relative to the caller's at the end (OnnxPredictor.cut)
             "part_speed": {"predictor_19": nets.vehicle.part_speed.round(3).tolist(),
                            "predictor_35": nets.full.part_speed.round(3).tolist()},

@@ -156,3 +156,24 @@ def test_run_with_a_missing_bundle_or_a_bad_dvl_port_exits_with_a_message_not_a_
         run(p.parse_args(["--waypoint", "1,2,3", "--dvl", "none", "--bundle", str(tmp_path / "none")]))
     with pytest.raises(SystemExit, match="port 1–65535"):
         run(p.parse_args(["--waypoint", "1,2,3", "--dvl", "127.0.0.1:70000"]))
+
+
+def test_the_sources_idle_prepares_the_next_decision_and_times_it():
+    """The bridge's decision worker calls idle() after handing a plan over: Planner.prepare, timed
+    (a request that comes meanwhile waits for it), and reported beside the decisions' latency."""
+    from aquawam_edge.run_cli import _PlannerSource
+
+    class Prepares:
+        vehicle = full = None
+        prepared = 0
+
+        def prepare(self):
+            Prepares.prepared += 1
+
+    src = _PlannerSource(Prepares(), None, 0.05)
+    assert src.latency_ms()["prepare_max_ms"] == 0.0 and src.token_runs() is None
+    src.idle()
+    src.idle()
+    assert Prepares.prepared == 2 and len(src.prepare_ms) == 2 and all(t >= 0 for t in src.prepare_ms)
+    lat = src.latency_ms()
+    assert lat["prepare_max_ms"] == max(src.prepare_ms) and lat["prepare_p50_ms"] <= lat["prepare_max_ms"]

@@ -273,3 +273,44 @@ def test_decisions_k_steps_apart_take_their_tokens_from_the_prepared_prefix(bund
             np.testing.assert_array_equal(da.future, db.future)
         assert pred.token_runs == {"whole": before["whole"] + 1, "rest": before["rest"] + len(observations) - 1}
         assert (whole.full if visible else whole.vehicle).token_runs["rest"] == 0
+
+
+def test_a_token_part_whose_gru_cut_does_not_run_loads_without_it(bundle_dir):
+    """A node before the GRU with the 16 rows fixed in it (here a Reshape to [1, 16, D]) leaves
+    a cut that onnxruntime cannot run on 11 or 5 rows: the predictor is used as before, its tokens
+    whole, and says why."""
+    onnx = pytest.importorskip("onnx")
+    from onnx import helper, numpy_helper
+
+    from aquawam_edge.imagination import OnnxPredictor, token_split_sessions
+    from aquawam_edge.sessions import create_session
+
+    model = onnx.load(str(bundle_dir / "predictor_19.onnx"))
+    width = VEHICLE.dim + 13
+    model.graph.initializer.append(numpy_helper.from_array(np.array([1, 16, width], np.int64), "fixed_rows"))
+    for node in model.graph.node:
+        node.input[:] = ["history_fixed" if i == "history" else i for i in node.input]
+    model.graph.node.insert(0, helper.make_node("Reshape", ["history", "fixed_rows"], ["history_fixed"]))
+    data = model.SerializeToString()
+    split = token_split_sessions(data, CPU_ONLY, "fixed")
+    assert split is not None and split.gru is None and "does not run" in split.gru_note
+    pred = OnnxPredictor(create_session(data, CPU_ONLY, name="fixed", warmup_free_dim=8), VEHICLE.dim, 8)
+    pred.use_token_split(split, 1, 8)
+    assert not pred.prepare_history(np.zeros((11, width), np.float32))
+
+
+def test_decisions_are_the_same_whether_prepare_runs_between_them_or_not(bundle_dir):
+    """The bridge calls prepare() between decisions, the in-process evaluation never does: with the
+    rows prepared, the trim searched a decision ahead either way, both decide alike, bit for bit."""
+    from benchmarks.latency import rolling_histories, scene
+
+    for visible in (False, True):
+        observations = rolling_histories(scene(visible), n=5)
+        a = _nets(bundle_dir, max_batch=128).planner()
+        b = _nets(bundle_dir, max_batch=128).planner()
+        for obs in observations:
+            da, db = a.decide(obs), b.decide(obs)
+            a.prepare()
+            assert da.mode == db.mode == ("pulse" if visible else "cruise")
+            np.testing.assert_array_equal(da.plan, db.plan)
+            np.testing.assert_array_equal(da.future, db.future)

@@ -304,8 +304,8 @@ class AheadPredictor(ToyPredictor):
 
 def test_prepare_gives_the_predictor_that_imagined_the_rows_the_next_history_shares():
     """After a decision, the predictor it imagined with gets the last 16 − K rows of the history as
-    that predictor read it (the next decision, K steps on, begins with them); after a rejected
-    decision nothing is prepared."""
+    that predictor read it (the next decision, K steps on, begins with them); after a decision
+    rejected for its input nothing is prepared."""
     from aquawam_edge.layout import HISTORY, VEHICLE
 
     S_FULL, S_VEH = FULL.dim, VEHICLE.dim

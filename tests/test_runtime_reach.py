@@ -341,3 +341,29 @@ def test_a_failed_trim_search_between_decisions_leaves_the_next_decision_to_sear
     assert d.mode == "rejected" and p.events["rejected_output"] == 1
     sizes = [b for b, _ in full.batches]
     assert sizes.count(PulseConfig().n_trims) == 3
+
+
+def test_after_a_rejected_decision_the_next_pulse_decision_searches_its_own_trim():
+    """A rejected decision executes neutral, not its plan: the trim searched a decision ahead is
+    dropped, and the next pulse decision searches from its own state."""
+    s = rest_state()
+    s[FULL.object_pos] = (0.03, 0.01, 0.03)
+    w = ToyWorld(s)
+    full = _Batches(35)
+    p = Planner(ToyPredictor(19), full, play_library(), FakeEstimator(lambda: w.state[FULL.velocity]), FakeOutcome(),
+                PlannerConfig(grasp_p=1.0))
+    n_trims = PulseConfig().n_trims
+    assert p.decide(w.observe(object_visible=True)).mode == "pulse"
+    p.prepare()  # the next decision's trim, from the predicted state
+    bad = w.observe(object_visible=True)
+    bad.state[6] = np.nan
+    assert p.decide(bad).mode == "rejected"
+    p.prepare()  # nothing to search for
+    before = len(full.batches)
+    obs = w.observe(object_visible=True)
+    assert p.decide(obs).mode == "pulse"
+    size, start = full.batches[before]
+    assert size == n_trims  # its own search first, from its own state at rest
+    want = obs.state.copy()
+    want[FULL.velocity], want[FULL.angular_rate] = 0.0, 0.0
+    np.testing.assert_array_equal(start, want)
