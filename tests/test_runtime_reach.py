@@ -276,13 +276,18 @@ class _Batches(ToyPredictor):
         return super().imagine(state, history, actions)
 
 
-def _grasp_run(prepare: bool, current_x: float = 0.1, n: int = 6):
+def _near_object(full: ToyPredictor) -> tuple[Planner, ToyWorld]:
+    """A planner whose full-state predictor is ``full``, 3 cm from an object (pulse decisions)."""
     s = rest_state()
     s[FULL.object_pos] = (0.03, 0.01, 0.03)
     w = ToyWorld(s)
+    return Planner(ToyPredictor(19), full, play_library(), FakeEstimator(lambda: w.state[FULL.velocity]), FakeOutcome(),
+                   PlannerConfig(grasp_p=1.0)), w
+
+
+def _grasp_run(prepare: bool, current_x: float = 0.1, n: int = 6):
     full = _Batches(35)
-    p = Planner(ToyPredictor(19), full, play_library(), FakeEstimator(lambda: w.state[FULL.velocity]), FakeOutcome(),
-                PlannerConfig(grasp_p=1.0))
+    p, w = _near_object(full)
     w.plant.current = full.current = np.array([current_x, 0.0, 0.0])  # the token would know it
     plans, trims = [], []
     for _ in range(n):
@@ -329,12 +334,8 @@ class _NaNTrims(_Batches):
 
 
 def test_a_failed_trim_search_between_decisions_leaves_the_next_decision_to_search_itself():
-    s = rest_state()
-    s[FULL.object_pos] = (0.03, 0.01, 0.03)
-    w = ToyWorld(s)
     full = _NaNTrims(35)
-    p = Planner(ToyPredictor(19), full, play_library(), FakeEstimator(lambda: w.state[FULL.velocity]), FakeOutcome(),
-                PlannerConfig(grasp_p=1.0))
+    p, w = _near_object(full)
     assert p.decide(w.observe(object_visible=True)).mode == "pulse"
     p.prepare()  # the search for the next decision fails
     d = p.decide(w.observe(object_visible=True))  # searches itself, and fails too: rejected as before
@@ -346,12 +347,8 @@ def test_a_failed_trim_search_between_decisions_leaves_the_next_decision_to_sear
 def test_after_a_rejected_decision_the_next_pulse_decision_searches_its_own_trim():
     """A rejected decision executes neutral, not its plan: the trim searched a decision ahead is
     dropped, and the next pulse decision searches from its own state."""
-    s = rest_state()
-    s[FULL.object_pos] = (0.03, 0.01, 0.03)
-    w = ToyWorld(s)
     full = _Batches(35)
-    p = Planner(ToyPredictor(19), full, play_library(), FakeEstimator(lambda: w.state[FULL.velocity]), FakeOutcome(),
-                PlannerConfig(grasp_p=1.0))
+    p, w = _near_object(full)
     n_trims = PulseConfig().n_trims
     assert p.decide(w.observe(object_visible=True)).mode == "pulse"
     p.prepare()  # the next decision's trim, from the predicted state
