@@ -453,10 +453,10 @@ class Planner:
         present state. A failed search (a non-finite prediction), or a rejected decision (neutral
         executed instead), leaves the next pulse decision to search from its own state.
 
-        Measured: `aquawam eval --policy aquawam --tasks grasping --workers 2` grasped 463 of 480
-        against 467 with the search inside each decision from its own state (lost 15, gained 11,
-        p = 0.56; from the last decision's measured state instead of its prediction: 459, p = 0.20),
-        and the pulse decision is about 0.9 ms shorter (README "Latency")."""
+        Measured: `aquawam eval --policy aquawam --workers 2` scored 679 of 700 (grasps 463 of 480)
+        against 682 (467) with the search inside each decision from its own state (lost 16, gained
+        13, p = 0.71; searching from the last decision's measured state instead of its prediction
+        grasped 459), and the pulse decision is about 1 ms shorter (README "Latency")."""
         joints, level, yaw_cmd, tilt = self._trim_next
         self._trim_next = None
         self._trim_ready = self._trim_decision(joints, level, yaw_cmd, tilt, self._future[K - 1])
