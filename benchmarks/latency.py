@@ -305,10 +305,18 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         def after(workload: str) -> dict | None:
             return prepares if workload.endswith("_decision") else None
 
+        def start(workload: str) -> None:
+            """Before a cruise workload: no object anchored. The pulse scene's object would stay in
+            reach, unseen, for the cruise scene's first decisions (pulse decisions, then)."""
+            if workload == "cruise_decision":
+                for planner in filter(None, (ort_planner, torch_planner)):
+                    planner.forget_object()
+
         results = {}
         for k, (name, (ort_fn, torch_fn)) in enumerate(workloads.items()):
             print(f"bench [{k + 1}/{len(workloads)}] {name}", file=sys.stderr, flush=True)  # a full run takes minutes
             fns = {"onnxruntime": ort_fn, **({"torch": torch_fn} if torch_fn else {})}
+            start(name)
             before = token_runs(nets)
             times = measure(fns, runs, warmup, args.gap_ms * 1e-3, args.block, after(name))
             entry = stats(*times["onnxruntime"])
@@ -332,6 +340,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         for name in ALONE if twins else ():
             print(f"bench [alone] {name}", file=sys.stderr, flush=True)
             entry = results[name]
+            start(name)
             before = token_runs(nets)
             entry["alone"] = stats(*measure({"onnxruntime": workloads[name][0]}, runs, warmup, args.gap_ms * 1e-3,
                                             after=after(name))["onnxruntime"])

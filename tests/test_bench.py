@@ -65,15 +65,19 @@ def test_bench_json_has_every_workload_with_finite_percentiles(bench):
 
 def test_bench_decisions_take_their_tokens_from_the_prepared_prefix(bench):
     """Each decision computes its token, and all but the first of a workload (its predictor last
-    prepared another history) and those at the cycle's wrap do it from the prefix prepared after
-    the decision before."""
+    prepared another history) do it from the prefix prepared after the decision before (the quick
+    run's calls do not reach the cycle's wrap). The alone run goes on where its workload's cycle
+    left off, so its first token may come from the rows prepared too."""
+    from benchmarks.latency import N_HISTORIES
+
     doc, stdout = bench
-    assert doc["history_prefix"] is True and "history prefix True" in stdout
+    assert doc["history_prefix"] is True and doc["history_prefix_note"] == "" and "history prefix True" in stdout
+    calls = doc["runs"] + doc["warmup"]
+    assert calls < N_HISTORIES
     for name in DECISIONS:
-        for runs in (doc["workloads"][name]["token_runs"], doc["workloads"][name]["alone"]["token_runs"]):
-            calls = doc["runs"] + doc["warmup"]
-            assert runs["whole"] + runs["rest"] == calls  # one token per decision
-            assert 1 <= runs["whole"] <= 2 and runs["rest"] >= calls - 2
+        assert doc["workloads"][name]["token_runs"] == {"whole": 1, "rest": calls - 1}
+        alone = doc["workloads"][name]["alone"]["token_runs"]
+        assert alone["whole"] + alone["rest"] == calls and alone["whole"] <= 1
     assert "tokens computed" in stdout
 
 
