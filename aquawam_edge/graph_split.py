@@ -60,10 +60,15 @@ def _tensor_value_info(name: str, dims: list[int | str] | None = None, elem_type
     return _bytes_field(1, name.encode()) + _bytes_field(2, type_proto)
 
 
+def _tensor_type(value_info: bytes) -> bytes | None:
+    """ValueInfoProto.type.tensor_type, None if not a tensor's."""
+    t = _sub(value_info, 2)
+    return _sub(t, 1) if t is not None else None
+
+
 def _elem_type(value_info: bytes) -> int:
     """The element type of a tensor ValueInfoProto (TensorProto.DataType; float if not given)."""
-    t = _sub(value_info, 2)
-    t = _sub(t, 1) if t is not None else None
+    t = _tensor_type(value_info)
     if t is None:
         return _FLOAT
     return next((v for n, w, v, _ in _fields(t) if n == 1 and w == 0), _FLOAT)
@@ -71,8 +76,7 @@ def _elem_type(value_info: bytes) -> int:
 
 def _dims(value_info: bytes) -> list[int | str | None] | None:
     """The shape of a tensor ValueInfoProto (a dim: its value, its symbol, or None), None if unknown."""
-    t = _sub(value_info, 2)
-    t = _sub(t, 1) if t is not None else None
+    t = _tensor_type(value_info)
     shape = _sub(t, 2) if t is not None else None
     if shape is None:
         return None

@@ -229,24 +229,31 @@ class OnnxPredictor:
         use_token_split). Checked first on random histories (CHECK_SCALES), cut where a decision K
         steps after the last one cuts them (16 − K rows ahead, K after): prefix then rest must give
         the token part's tensors bit for bit, so that a decision is the same whether its rows were
-        prepared or not; else the split is not used (the graph's rows are then not computed row by
-        row before the GRU, or not in the same arithmetic) and False is returned. Errors of the
-        sessions propagate (networks_from_bundle then does without the split)."""
+        prepared or not; else, or if the sessions fail on it, the split is not used (the graph's rows
+        are then not computed row by row before the GRU, or not in the same arithmetic), False is
+        returned and history_prefix_note says why."""
         if self.token_split is None:
             raise ValueError(f"{self.session.name}: use_gru_split needs the token split first")
         tok, rng = self.token_split.token.session, np.random.default_rng(seed)
         names, n = list(self.token_split.frontier), HISTORY - K
-        for scale in self.CHECK_SCALES:
-            h = (scale * rng.standard_normal(self._history.shape)).astype(np.float32)
-            want = tok.run(names, {"history": h})
-            state = gru.prefix.session.run([gru.state_out], {"history": h[:, :n]})[0]
-            got = gru.suffix.session.run(names, {"history": h[:, n:], gru.state_in: state})
-            if not all(np.array_equal(a, b) for a, b in zip(got, want)):
-                return False
+        try:
+            for scale in self.CHECK_SCALES:
+                h = (scale * rng.standard_normal(self._history.shape)).astype(np.float32)
+                want = tok.run(names, {"history": h})
+                state = gru.prefix.session.run([gru.state_out], {"history": h[:, :n]})[0]
+                got = gru.suffix.session.run(names, {"history": h[:, n:], gru.state_in: state})
+                if not all(np.array_equal(a, b) for a, b in zip(got, want)):
+                    self.history_prefix_note = "the cut at its GRU does not give the token part's tensors bit for bit"
+                    return False
+        except Exception as exc:  # noqa: BLE001 — as a cut that does not run: the whole token, as before
+            self.history_prefix_note = f"{type(exc).__name__}: {exc}"
+            return False
         self._prefix_seen = np.zeros((1, HISTORY - 1, self._history.shape[2]), np.float32)
         self._prefix_state = np.zeros((1, 1, gru.hidden), np.float32)
         self._rest = np.zeros_like(self._history)
+        self._suffix_binding = gru.suffix.session.io_binding()
         self.gru_split = gru
+        self.history_prefix_note = ""
         return True
 
     def prepare_history(self, rows: np.ndarray) -> bool:
@@ -294,6 +301,15 @@ class OnnxPredictor:
                           {"state": self._state, "history": self._history}, acts, out)
         return out
 
+    def _run_token(self, session, binding, inputs: dict, kind: str) -> None:
+        """Run a token graph (whole, or the rest after a prepared prefix) into the token buffers."""
+        for name, buf in inputs.items():
+            binding.bind_cpu_input(name, buf)
+        for name, buf in zip(self.token_split.frontier, self._token_out):
+            binding.bind_output(name, "cpu", 0, np.float32, list(buf.shape), buf.ctypes.data)
+        session.run_with_iobinding(binding)
+        self.token_runs[kind] += 1
+
     def _imagine_split(self, history: np.ndarray, acts: np.ndarray, out: np.ndarray) -> np.ndarray:
         split = self.token_split
         if not (self._token_valid and np.array_equal(self._history[0], history)):
@@ -303,21 +319,24 @@ class OnnxPredictor:
             if n and np.array_equal(self._prefix_seen[0, :n], history[:n]):
                 gru, rest = self.gru_split, self._rest[:, n:]
                 rest[0] = history[n:]
-                outs = gru.suffix.session.run(list(split.frontier), {"history": rest, gru.state_in: self._prefix_state})
-                for buf, x in zip(self._token_out, outs):
-                    buf[:] = x
-                self.token_runs["rest"] += 1
+                self._run_token(gru.suffix.session, self._suffix_binding,
+                                {"history": rest, gru.state_in: self._prefix_state}, "rest")
             else:
-                tb = self._token_binding
-                tb.bind_cpu_input("history", self._history)
-                for name, buf in zip(split.frontier, self._token_out):
-                    tb.bind_output(name, "cpu", 0, np.float32, list(buf.shape), buf.ctypes.data)
-                split.token.session.run_with_iobinding(tb)
-                self.token_runs["whole"] += 1
+                self._run_token(split.token.session, self._token_binding, {"history": self._history}, "whole")
             self._token_valid = True
         self._run_sharded(split.rollout.session, self._rollout_bindings,
                           {"state": self._state, **dict(zip(split.frontier, self._token_out))}, acts, out)
         return out
+
+
+def token_runs(predictors) -> dict[str, int] | None:
+    """The tokens ``predictors`` computed since start-up, summed (OnnxPredictor.token_runs: whole
+    over the 16 rows, or the rest after the rows prepared between decisions); None if one of them
+    does not count."""
+    runs = [getattr(p, "token_runs", None) for p in predictors]
+    if any(r is None for r in runs):
+        return None
+    return {k: sum(r[k] for r in runs) for k in runs[0]}
 
 
 @dataclass(frozen=True)
@@ -497,13 +516,7 @@ def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_ba
                 pred.use_token_split(split, config.warmup_runs, free)
                 pred.history_prefix_note = split.gru_note
                 if split.gru is not None:
-                    try:
-                        ok = pred.use_gru_split(split.gru)
-                    except Exception as exc:  # noqa: BLE001 — as a cut that does not run: without it
-                        ok, why = False, f"{type(exc).__name__}: {exc}"
-                    else:
-                        why = "the cut at its GRU does not give the token part's tensors bit for bit"
-                    pred.history_prefix_note = "" if ok else why
+                    pred.use_gru_split(split.gru)  # sets the note
         return pred
 
     heads = {f.state_dim: OnnxActionHead(make("amortized_policy", f.state_dim, 1), f.state_dim)

@@ -113,12 +113,10 @@ class _PlannerSource:
         self.prepare_ms.append((time.perf_counter() - t0) * 1e3)
 
     def token_runs(self) -> dict[str, int] | None:
-        """Tokens the predictors computed since start-up (OnnxPredictor.token_runs): whole over the 16
-        rows, or over the rest after the rows prepared between decisions; None without the counts."""
-        runs = [getattr(n, "token_runs", None) for n in (self.planner.vehicle, self.planner.full)]
-        if any(r is None for r in runs):
-            return None
-        return {k: sum(r[k] for r in runs) for k in runs[0]}
+        """Tokens the planner's predictors computed since start-up (imagination.token_runs)."""
+        from aquawam_edge.imagination import token_runs
+
+        return token_runs((self.planner.vehicle, self.planner.full))
 
     def latency_ms(self) -> dict[str, float]:
         tot = np.array([t.total_ms for t in self.timings]) if self.timings else np.zeros(1)

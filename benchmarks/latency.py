@@ -216,9 +216,10 @@ def stats(ms: np.ndarray, cpu_ms: np.ndarray | None = None) -> dict[str, float]:
 
 def token_runs(nets, since: dict | None = None) -> dict[str, int]:
     """Tokens the two onnxruntime predictors computed, whole and from a prepared prefix
-    (OnnxPredictor.token_runs, warm-up runs included), in all or since an earlier count."""
-    now = {k: nets.vehicle.token_runs[k] + nets.full.token_runs[k] for k in nets.vehicle.token_runs}
-    return {k: v - (since or {}).get(k, 0) for k, v in now.items()}
+    (aquawam_edge.imagination.token_runs, warm-up runs included), in all or since an earlier count."""
+    from aquawam_edge.imagination import token_runs as total
+
+    return {k: v - (since or {}).get(k, 0) for k, v in total((nets.vehicle, nets.full)).items()}
 
 
 def _torch_networks(bundle, nets, threads: int, history_prefix: bool = True) -> tuple[dict | None, str, dict]:

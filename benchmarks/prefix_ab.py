@@ -32,7 +32,7 @@ def measure(bundle_path: Path, runs: int, warmup: int) -> dict:
     from aquawam_edge.bundle import load_bundle
     from aquawam_edge.imagination import networks_from_bundle
     from aquawam_edge.sessions import SessionConfig
-    from benchmarks.latency import rolling_histories, scene
+    from benchmarks.latency import rolling_histories, scene, token_runs
 
     bundle = load_bundle(bundle_path)
     config = SessionConfig(intra_op_threads=1, inter_op_threads=1)
@@ -60,8 +60,7 @@ def measure(bundle_path: Path, runs: int, warmup: int) -> dict:
         diff = ms[True] - ms[False]
         out[name] = {"p50_ms": float(np.median(ms[True])), "without_p50_ms": float(np.median(ms[False])),
                      "median_change_ms": float(np.median(diff)), "faster_calls": int((diff < 0).sum()), "runs": runs}
-    out["token_runs"] = {str(on).lower(): {k: nets[on].vehicle.token_runs[k] + nets[on].full.token_runs[k]
-                                           for k in ("whole", "rest")} for on in nets}
+    out["token_runs"] = {str(on).lower(): token_runs(nets[on]) for on in nets}
     return out
 
 
