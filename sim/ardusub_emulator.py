@@ -408,16 +408,20 @@ class ArduSubEmulator:
         return [self._param_value_msg(name, index & 0xFFFF)]
 
     def _param_set(self, msg: Message) -> list[Message]:
+        """PARAM_SET as ArduPilot's ``GCS_MAVLINK::handle_param_set``: silent for an unknown name or a
+        non-finite value; otherwise one PARAM_VALUE with the value now held and param_index -1 (65535
+        on the wire: ``send_parameter_value`` does not look the index up), after a STATUSTEXT warning
+        where the write is refused (read-only, or outside what this SITL accepts)."""
         name = self._param_named(msg.param_id)
-        if name is None:
-            return []  # ArduPilot stays silent for unknown parameters
-        p = self._params[name]
         v = float(msg.param_value)
-        if p.writable and math.isfinite(v) and p.check(v):
+        if name is None or not math.isfinite(v):
+            return []
+        p = self._params[name]
+        if p.writable and p.check(v):
             p.value = int(v) if p.ptype != _REAL32 else v
         else:
             self._text(mavlink2.MAV_SEVERITY_WARNING, f"PARAM_SET {name}={v:g} refused")
-        return [self._param_value_msg(name)]
+        return [self._param_value_msg(name, 0xFFFF)]
 
     # --- commands -----------------------------------------------------------------------------
     @staticmethod

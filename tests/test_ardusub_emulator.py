@@ -136,6 +136,7 @@ def test_passthrough_params_drive_thrusters_directly():
     for n in range(1, 9):
         reply = _send(emu, mavlink2.MAVLink_param_set_message(1, 1, f"SERVO{n}_FUNCTION".encode(), 50 + n, 4))
         assert reply[0].param_value == 50 + n
+        assert reply[0].param_index == 0xFFFF  # ArduPilot's echo of a PARAM_SET: index -1 on a uint16
     values = np.linspace(-0.8, 0.8, 8)
     _send(emu, F.rc_override({n: int(1500 + 400 * v) for n, v in enumerate(values, 1)}))
     np.testing.assert_allclose(emu.thruster_outputs(), values, atol=1 / 400)
@@ -146,6 +147,9 @@ def test_param_set_refuses_bad_values_and_list_returns_everything():
     reply = _send(emu, mavlink2.MAVLink_param_set_message(1, 1, b"SERVO1_FUNCTION", 7, 4))
     assert reply[0].param_value == 33  # refused: still Motor1
     assert _send(emu, mavlink2.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1, 9)) == []
+    for bad in (float("nan"), float("inf")):  # ArduPilot's handle_param_set: silent, nothing written
+        assert _send(emu, mavlink2.MAVLink_param_set_message(1, 1, b"SERVO2_FUNCTION", bad, 4)) == []
+    assert emu.param("SERVO2_FUNCTION") == 34
     listing = _send(emu, mavlink2.MAVLink_param_request_list_message(1, 1))
     names = {m.param_id for m in listing}
     assert {"FS_PILOT_TIMEOUT", "FS_GCS_ENABLE", "JS_GAIN_DEFAULT", "SERVO16_FUNCTION"} <= names
