@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -268,7 +268,7 @@ class Planner:
                         DecisionTimings(t_est, r1, r2, sc, total), "pulse" if in_reach else "cruise",
                         blind, alpha, self._p_last, self._close_last, "", started, adjusted)
 
-    def prepare(self) -> None:
+    def prepare(self, stop: Callable[[], bool] | None = None) -> bool:
         """The next decision's work that needs no new observation, done now: call it after a
         decision is published, in the time before the next one.
 
@@ -281,15 +281,24 @@ class Planner:
 
         Optional: a decision does what was not prepared itself, with the same result; a history
         that begins otherwise (an early decision on a new goal, rows that blind flight fills anew)
-        computes its token whole."""
-        self.cruise.prepare()
+        computes its token whole.
+
+        stop: asked before each piece (the bridge's decision worker: has a request come?); once it
+        says yes, the rest is left to the decision, so a request never waits for work it would do
+        itself. Returns whether every piece ran."""
+        pieces = [self.cruise.prepare]
         if self._trim_next is not None:
-            self._search_next_trim()
+            pieces.append(self._search_next_trim)
         if self._imagined is not None:
             net, history = self._imagined
             ahead = getattr(net, "prepare_history", None)
             if ahead is not None:
-                ahead(history[K:])
+                pieces.append(lambda: ahead(history[K:]))
+        for piece in pieces:
+            if stop is not None and stop():
+                return False
+            piece()
+        return True
 
     def forget_object(self) -> None:
         """Drop the anchored object (the task schema moved on); pulses resume when one is seen."""

@@ -84,6 +84,7 @@ class _PlannerSource:
         self.monitor = monitor or LatencyMonitor()
         self.timings: list = []
         self.prepare_ms: list[float] = []  # each idle()'s Planner.prepare, ms
+        self.prepare_cut = 0  # prepares that stopped early for a request (the decision did the rest)
         self.modes: dict[str, int] = {}
 
     @property
@@ -104,12 +105,14 @@ class _PlannerSource:
         return Plan(np.asarray(commands, np.float32), fresh=d.mode != "rejected",
                     degraded=health is Health.DEGRADED, events=events)
 
-    def idle(self) -> None:
+    def idle(self, pending=None) -> None:
         """After the plan is handed over (the bridge's decision worker): the next decision's
-        observation-free work (Planner.prepare), timed: a request that comes meanwhile (an early
-        decision on a goal change) waits for it."""
+        observation-free work (Planner.prepare), timed. ``pending``: the worker's check for a
+        request come meanwhile (an early decision on a goal change); the prepare stops at its next
+        piece and the decision does the rest, so the request waits at most for the piece running."""
         t0 = time.perf_counter()
-        self.planner.prepare()
+        if not self.planner.prepare(pending):
+            self.prepare_cut += 1
         self.prepare_ms.append((time.perf_counter() - t0) * 1e3)
 
     def token_runs(self) -> dict[str, int] | None:
@@ -122,7 +125,7 @@ class _PlannerSource:
         tot = np.array([t.total_ms for t in self.timings]) if self.timings else np.zeros(1)
         prep = np.array(self.prepare_ms) if self.prepare_ms else np.zeros(1)
         return {"decisions": len(self.timings), "prepare_p50_ms": float(np.percentile(prep, 50)),
-                "prepare_max_ms": float(prep.max()), "p50_ms": float(np.percentile(tot, 50)),
+                "prepare_max_ms": float(prep.max()), "prepare_cut": self.prepare_cut, "p50_ms": float(np.percentile(tot, 50)),
                 "p99_ms": float(np.percentile(tot, 99)), "max_ms": float(tot.max())}
 
 

@@ -141,8 +141,9 @@ class DecisionSource(Protocol):
 
 class DecisionWorker:
     """Runs the decision source on its own thread, one request at a time. A source with an
-    ``idle()`` method has it called after each plan is handed over (work for the next decision that
-    needs no input); a request that comes meanwhile is taken when it returns."""
+    ``idle(pending)`` method has it called after each plan is handed over (work for the next
+    decision that needs no input); ``pending()`` says whether a request has come meanwhile, so the
+    source can stop and leave the rest to the decision. The request is taken when idle returns."""
 
     def __init__(self, source: DecisionSource) -> None:
         self._source = source
@@ -171,6 +172,10 @@ class DecisionWorker:
     @property
     def source(self) -> DecisionSource:
         return self._source
+
+    def pending(self) -> bool:
+        """A request waits to be taken (or the worker is closing): what the source's idle asks."""
+        return self._pending is not None or self._stop
 
     def wait(self, seq: int, timeout_s: float) -> tuple[bool, Plan | None]:
         """(answered in time, plan) for request ``seq``."""
@@ -202,7 +207,7 @@ class DecisionWorker:
             idle = getattr(self._source, "idle", None)
             if idle is not None:
                 try:
-                    idle()
+                    idle(self.pending)
                 except Exception as exc:  # noqa: BLE001 — as a failing decision: counted, the loop goes on
                     self.idle_errors += 1
                     self.last_error = f"idle: {type(exc).__name__}: {exc}"

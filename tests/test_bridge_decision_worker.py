@@ -19,13 +19,29 @@ class _Source:
         self.calls.append(inp)
         return f"plan {inp}"
 
-    def idle(self) -> None:
+    def idle(self, pending) -> None:
         self.idle_started.set()
         self.idle_threads.add(threading.current_thread().name)
         time.sleep(self.idle_s)
         self.idles += 1
         if self.idle_fails:
             raise OSError("disk full")
+
+
+class _Pieces(_Source):
+    """An idle of many short pieces that asks ``pending`` before each (Planner.prepare(stop))."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.pieces_done: list[int] = []
+
+    def idle(self, pending) -> None:
+        self.idle_started.set()
+        for i in range(2000):  # 10 s unless stopped
+            if pending():
+                break
+            time.sleep(0.005)
+        self.pieces_done.append(i)
 
 
 def test_idle_runs_on_the_worker_after_the_plan_is_handed_over():
@@ -40,6 +56,23 @@ def test_idle_runs_on_the_worker_after_the_plan_is_handed_over():
         seq = w.request("b")  # taken when idle() returns, not refused as busy
         assert seq is not None and w.wait(seq, 2.0) == (True, "plan b")
         assert src.calls == ["a", "b"] and src.idle_threads == {"decision-source"}
+    finally:
+        w.close()
+
+
+def test_a_request_that_comes_during_idle_stops_it_at_its_next_piece():
+    """idle's pending() turns true when a request has come: a source that asks it between pieces
+    leaves the rest, and the request is served without waiting for the whole idle (10 s here)."""
+    src = _Pieces()
+    w = DecisionWorker(src)
+    try:
+        seq = w.request("a")
+        assert w.wait(seq, 2.0) == (True, "plan a")
+        assert src.idle_started.wait(2.0)
+        assert not w.pending()
+        seq = w.request("b")
+        assert seq is not None and w.wait(seq, 20.0) == (True, "plan b")
+        assert src.pieces_done[0] < 1999  # stopped at a piece: the rest did not run first
     finally:
         w.close()
 

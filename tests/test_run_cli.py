@@ -167,13 +167,17 @@ def test_the_sources_idle_prepares_the_next_decision_and_times_it():
         vehicle = full = None
         prepared = 0
 
-        def prepare(self):
+        def prepare(self, stop=None):
             Prepares.prepared += 1
+            return not (stop is not None and stop())
 
     src = _PlannerSource(Prepares(), None, 0.05)
     assert src.latency_ms()["prepare_max_ms"] == 0.0 and src.token_runs() is None
     src.idle()
-    src.idle()
-    assert Prepares.prepared == 2 and len(src.prepare_ms) == 2 and all(t >= 0 for t in src.prepare_ms)
+    src.idle(lambda: False)
+    assert src.prepare_cut == 0
+    src.idle(lambda: True)  # a request came: the prepare stopped, and the source counts it
+    assert Prepares.prepared == 3 and len(src.prepare_ms) == 3 and all(t >= 0 for t in src.prepare_ms)
+    assert src.prepare_cut == 1 and src.latency_ms()["prepare_cut"] == 1
     lat = src.latency_ms()
     assert lat["prepare_max_ms"] == max(src.prepare_ms) and lat["prepare_p50_ms"] <= lat["prepare_max_ms"]

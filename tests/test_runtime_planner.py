@@ -332,6 +332,27 @@ def test_prepare_gives_the_predictor_that_imagined_the_rows_the_next_history_sha
     assert len(full.prepared) == 1 and len(veh.prepared) == 1
 
 
+def test_a_prepare_stopped_by_a_request_changes_no_decision_and_prepares_no_rows():
+    """prepare(stop): asked before each piece; the worker says yes when a request has come. Stopped
+    before the draws or before the rows, the decisions are the same (each does what was left) and the
+    predictor gets no rows; a prepare allowed to finish says so."""
+    runs = []
+    for pieces in (None, 0, 1):
+        veh = AheadPredictor(19)
+        p, w = _make(vehicle=veh)
+        cmds = []
+        for _ in range(4):
+            d = p.decide(w.observe((0.15, -0.05, 0.02)))
+            asked = iter(range(10))
+            assert p.prepare(None if pieces is None else lambda: next(asked) >= pieces) == (pieces is None)
+            w.execute(d.commands)
+            cmds.append(d.commands)
+        assert len(veh.prepared) == (4 if pieces is None else 0)
+        runs.append(np.stack(cmds))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    np.testing.assert_array_equal(runs[0], runs[2])
+
+
 def test_a_confident_outcome_head_cannot_close_outside_the_shared_window():
     class AlwaysHold:
         def p_hold(self, states):

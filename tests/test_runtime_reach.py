@@ -285,7 +285,8 @@ def _near_object(full: ToyPredictor) -> tuple[Planner, ToyWorld]:
                    PlannerConfig(grasp_p=1.0)), w
 
 
-def _grasp_run(prepare: bool, current_x: float = 0.1, n: int = 6):
+def _grasp_run(prepare: bool, current_x: float = 0.1, n: int = 6, pieces: int | None = None):
+    """pieces: prepare() stopped before its (pieces + 1)-th piece (a request come meanwhile)."""
     full = _Batches(35)
     p, w = _near_object(full)
     w.plant.current = full.current = np.array([current_x, 0.0, 0.0])  # the token would know it
@@ -295,7 +296,9 @@ def _grasp_run(prepare: bool, current_x: float = 0.1, n: int = 6):
         assert d.mode == "pulse"
         trims.append(p.trim_body.copy())
         if prepare:
-            p.prepare()
+            asked = iter(range(10))
+            done = p.prepare(None if pieces is None else lambda: next(asked) >= pieces)
+            assert done == (pieces is None)
         w.execute(d.commands)
         plans.append(d.plan)
     return np.stack(plans), np.stack(trims), full, p
@@ -321,6 +324,17 @@ def test_the_next_trim_is_searched_between_decisions_from_the_predicted_state_wi
     want = a._future[K - 1].copy()
     want[FULL.velocity], want[FULL.angular_rate] = 0.0, 0.0
     np.testing.assert_array_equal(start, want)
+
+
+@pytest.mark.parametrize("pieces", [0, 1])
+def test_a_prepare_stopped_by_a_request_leaves_the_rest_to_the_decision(pieces):
+    """The bridge's worker stops prepare() when a request comes: before the draws (0) or before
+    the trim search (1). The decision then does what was left itself: the same plans and trims."""
+    a_plans, a_trims, _, _ = _grasp_run(prepare=True)
+    c_plans, c_trims, c_full, _ = _grasp_run(prepare=True, pieces=pieces)
+    np.testing.assert_array_equal(a_plans, c_plans)
+    np.testing.assert_array_equal(a_trims, c_trims)
+    assert [b for b, _ in c_full.batches].count(PulseConfig().n_trims) == 1 + 5  # searched in decide()
 
 
 class _NaNTrims(_Batches):
