@@ -417,8 +417,10 @@ class ArduSubEmulator:
         if name is None or not math.isfinite(v):
             return []
         p = self._params[name]
+        # AP_Param::set_float: an integer parameter takes the value ± 0.01, truncated (34.995 → 35)
+        v = int(v + math.copysign(0.01, v)) if p.ptype != _REAL32 else v
         if p.writable and p.check(v):
-            p.value = int(v) if p.ptype != _REAL32 else v
+            p.value = v
         else:
             self._text(mavlink2.MAV_SEVERITY_WARNING, f"PARAM_SET {name}={v:g} refused")
         return [self._param_value_msg(name, 0xFFFF)]

@@ -150,6 +150,8 @@ def test_param_set_refuses_bad_values_and_list_returns_everything():
     for bad in (float("nan"), float("inf")):  # ArduPilot's handle_param_set: silent, nothing written
         assert _send(emu, mavlink2.MAVLink_param_set_message(1, 1, b"SERVO2_FUNCTION", bad, 4)) == []
     assert emu.param("SERVO2_FUNCTION") == 34
+    (reply,) = _send(emu, mavlink2.MAVLink_param_set_message(1, 1, b"SERVO2_FUNCTION", 34.995, 4))
+    assert reply.param_value == 35 == emu.param("SERVO2_FUNCTION")  # AP_Param::set_float's + 0.01
     listing = _send(emu, mavlink2.MAVLink_param_request_list_message(1, 1))
     names = {m.param_id for m in listing}
     assert {"FS_PILOT_TIMEOUT", "FS_GCS_ENABLE", "JS_GAIN_DEFAULT", "SERVO16_FUNCTION"} <= names
