@@ -284,8 +284,8 @@ class Planner:
         computes its token whole.
 
         stop: asked before each piece (the bridge's decision worker: has a request come?); once it
-        says yes, the rest is left to the decision, so a request never waits for work it would do
-        itself. Returns whether every piece ran."""
+        says yes, the rest is left to the decision, so a request waits at most for the piece
+        running (the longest, the 13 trim variants' imagine). Returns whether every piece ran."""
         pieces = [self.cruise.prepare]
         if self._trim_next is not None:
             pieces.append(self._search_next_trim)

@@ -121,7 +121,7 @@ class _PlannerSource:
 
         return token_runs((self.planner.vehicle, self.planner.full))
 
-    def latency_ms(self) -> dict[str, float]:
+    def latency_ms(self) -> dict[str, float | int]:
         tot = np.array([t.total_ms for t in self.timings]) if self.timings else np.zeros(1)
         prep = np.array(self.prepare_ms) if self.prepare_ms else np.zeros(1)
         return {"decisions": len(self.timings), "prepare_p50_ms": float(np.percentile(prep, 50)),

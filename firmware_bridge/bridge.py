@@ -27,6 +27,7 @@ open on a failsafe). No sim, MuJoCo or torch here.
 
 from __future__ import annotations
 
+import inspect
 import logging
 import math
 import threading
@@ -139,6 +140,13 @@ class DecisionSource(Protocol):
     def __call__(self, inp: DecisionInput) -> Plan | None: ...
 
 
+def _takes_an_argument(fn) -> bool:
+    try:
+        return bool(inspect.signature(fn).parameters)
+    except (TypeError, ValueError):  # no signature to read (a builtin): call it as documented
+        return True
+
+
 class DecisionWorker:
     """Runs the decision source on its own thread, one request at a time. A source with an
     ``idle(pending)`` method has it called after each plan is handed over (work for the next
@@ -156,6 +164,9 @@ class DecisionWorker:
         self.errors = 0  # decisions that raised
         self.idle_errors = 0  # idle() calls that raised
         self.last_error = ""
+        # An idle() without a parameter (this worker's earlier protocol) is called without pending.
+        idle = getattr(source, "idle", None)
+        self._idle_args = (self.pending,) if idle is not None and _takes_an_argument(idle) else ()
         self._thread = threading.Thread(target=self._loop, name="decision-source", daemon=True)
         self._thread.start()
 
@@ -174,7 +185,7 @@ class DecisionWorker:
         return self._source
 
     def pending(self) -> bool:
-        """A request waits to be taken (or the worker is closing): what the source's idle asks."""
+        """A request waits to be taken, or the worker is closing: what the source's idle asks."""
         return self._pending is not None or self._stop
 
     def wait(self, seq: int, timeout_s: float) -> tuple[bool, Plan | None]:
@@ -207,7 +218,7 @@ class DecisionWorker:
             idle = getattr(self._source, "idle", None)
             if idle is not None:
                 try:
-                    idle(self.pending)
+                    idle(*self._idle_args)
                 except Exception as exc:  # noqa: BLE001 — as a failing decision: counted, the loop goes on
                     self.idle_errors += 1
                     self.last_error = f"idle: {type(exc).__name__}: {exc}"

@@ -93,6 +93,29 @@ def test_a_failing_idle_is_counted_and_the_worker_goes_on():
         w.close()
 
 
+def test_an_idle_without_a_parameter_is_still_called():
+    """The worker's earlier protocol: idle() with no argument (a source written before pending)."""
+    class Old:
+        idles = 0
+
+        def __call__(self, inp):
+            return inp
+
+        def idle(self):
+            Old.idles += 1
+
+    w = DecisionWorker(Old())
+    try:
+        seq = w.request(1)
+        assert w.wait(seq, 2.0) == (True, 1)
+        deadline = time.monotonic() + 2.0
+        while Old.idles < 1 and time.monotonic() < deadline:
+            time.sleep(0.001)
+        assert Old.idles == 1 and w.idle_errors == 0
+    finally:
+        w.close()
+
+
 def test_a_source_without_idle_is_served_as_before():
     w = DecisionWorker(lambda inp: inp * 2)
     try:

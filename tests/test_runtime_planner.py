@@ -335,7 +335,8 @@ def test_prepare_gives_the_predictor_that_imagined_the_rows_the_next_history_sha
 def test_a_prepare_stopped_by_a_request_changes_no_decision_and_prepares_no_rows():
     """prepare(stop): asked before each piece; the worker says yes when a request has come. Stopped
     before the draws or before the rows, the decisions are the same (each does what was left) and the
-    predictor gets no rows; a prepare allowed to finish says so."""
+    predictor gets no rows; a prepare allowed to finish says so. (The toy ignores prepared rows; that
+    a token from them equals the whole one is tests/test_runtime_graph_split.py's.)"""
     runs = []
     for pieces in (None, 0, 1):
         veh = AheadPredictor(19)

@@ -276,6 +276,18 @@ class _Batches(ToyPredictor):
         return super().imagine(state, history, actions)
 
 
+class _AheadBatches(_Batches):
+    """_Batches that keeps what prepare_history was given (OnnxPredictor.prepare_history)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.prepared: list[np.ndarray] = []
+
+    def prepare_history(self, rows: np.ndarray) -> bool:
+        self.prepared.append(np.array(rows))
+        return True
+
+
 def _near_object(full: ToyPredictor) -> tuple[Planner, ToyWorld]:
     """A planner whose full-state predictor is ``full``, 3 cm from an object (pulse decisions)."""
     s = rest_state()
@@ -287,7 +299,7 @@ def _near_object(full: ToyPredictor) -> tuple[Planner, ToyWorld]:
 
 def _grasp_run(prepare: bool, current_x: float = 0.1, n: int = 6, pieces: int | None = None):
     """pieces: prepare() stopped before its (pieces + 1)-th piece (a request come meanwhile)."""
-    full = _Batches(35)
+    full = _AheadBatches(35)
     p, w = _near_object(full)
     w.plant.current = full.current = np.array([current_x, 0.0, 0.0])  # the token would know it
     plans, trims = [], []
@@ -326,15 +338,19 @@ def test_the_next_trim_is_searched_between_decisions_from_the_predicted_state_wi
     np.testing.assert_array_equal(start, want)
 
 
-@pytest.mark.parametrize("pieces", [0, 1])
+@pytest.mark.parametrize("pieces", [0, 1, 2])
 def test_a_prepare_stopped_by_a_request_leaves_the_rest_to_the_decision(pieces):
-    """The bridge's worker stops prepare() when a request comes: before the draws (0) or before
-    the trim search (1). The decision then does what was left itself: the same plans and trims."""
-    a_plans, a_trims, _, _ = _grasp_run(prepare=True)
+    """The bridge's worker stops prepare() when a request comes: before the draws (0), before the
+    trim search (1) or before the rows for the next token (2). The decision then does what was left
+    itself: the same plans and trims. (This toy ignores prepared rows; that a token from them equals
+    the whole one is tests/test_runtime_graph_split.py's.)"""
+    a_plans, a_trims, a_full, _ = _grasp_run(prepare=True)
     c_plans, c_trims, c_full, _ = _grasp_run(prepare=True, pieces=pieces)
     np.testing.assert_array_equal(a_plans, c_plans)
     np.testing.assert_array_equal(a_trims, c_trims)
-    assert [b for b, _ in c_full.batches].count(PulseConfig().n_trims) == 1 + 5  # searched in decide()
+    searched_ahead = 6 if pieces == 2 else 5  # by prepare(), or else first thing in the next decide()
+    assert [b for b, _ in c_full.batches].count(PulseConfig().n_trims) == 1 + searched_ahead
+    assert len(a_full.prepared) == 6 and not c_full.prepared
 
 
 class _NaNTrims(_Batches):

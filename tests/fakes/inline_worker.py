@@ -30,11 +30,15 @@ class InlineWorker:
         idle = getattr(self._source, "idle", None)  # as DecisionWorker, after the plan
         if idle is not None:
             try:
-                idle()
+                idle(self.pending)
             except Exception as exc:  # noqa: BLE001
                 self.idle_errors += 1
                 self.last_error = f"idle: {type(exc).__name__}: {exc}"
         return True, plan
+
+    def pending(self) -> bool:
+        """No request ever waits here: each is answered within its own wait()."""
+        return False
 
     def close(self) -> None:
         pass
