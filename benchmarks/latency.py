@@ -21,9 +21,11 @@ second framework's weights go through the caches between two decisions. After ea
 planner's ``prepare()`` runs untimed, as the runtime runs it after publishing a decision (the next
 decision's random draws and the GRU over the rows its history will share,
 aquawam_edge.planner.Planner.prepare). The fp32 matmul peak is measured first, before the runtime's sessions exist,
-and again after the last workload; the higher of the two
-is the peak the FLOP rates are a fraction of (this host's speed drifts over a run's minutes, and the
-higher peak gives the lower, safer fraction). The predictor's FLOPs are counted from its weight shapes.
+again right before and right after the alone imagine at B = 128 (``matmul_around_gflops``), and after
+the last workload; the highest is the peak the FLOP rates are a fraction of (this host's speed drifts
+over a run's minutes, and the higher peak gives the lower, safer fraction). The alone imagine's
+``peak_fraction_around`` is its fraction of the higher of the two measured around it: the rate of
+the same minutes, where the peak may come from another phase of the host. The predictor's FLOPs are counted from its weight shapes.
 A printed table and, with ``--json``, a file; times are never judged here, only ``--guard`` (the
 onnxruntime path must not be slower than torch eager for imagine at B = 128, measured in this run).
 """
@@ -343,14 +345,21 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             entry = results[name]
             start(name)
             before = token_runs(nets)
+            # The GEMM rate right before and after the FLOP-rated block as well: the host's speed moves
+            # within a run (README "Latency"), and the peak of the run's ends may be from another phase.
+            around = [matmul_peak_gflops(args.threads, reps=3)["peak"]] if "gflop" in entry else []
             entry["alone"] = stats(*measure({"onnxruntime": workloads[name][0]}, runs, warmup, args.gap_ms * 1e-3,
                                             after=after(name))["onnxruntime"])
             entry["alone"]["token_runs"] = token_runs(nets, before)
             if "gflop" in entry:
+                around.append(matmul_peak_gflops(args.threads, reps=3)["peak"])
                 entry["alone"]["gflops"] = entry["gflop"] / (entry["alone"]["p50_ms"] * 1e-3)
+                entry["alone"]["matmul_around_gflops"] = around
+                entry["alone"]["peak_fraction_around"] = entry["alone"]["gflops"] / max(around)
         machine["load_average_1min_end"] = machine_info().get("load_average_1min")
         peak_end = matmul_peak_gflops(args.threads, reps=3 if args.quick else 5)
-        top = max(peak["peak"], peak_end["peak"])
+        around = results["imagine_b128"].get("alone", {}).get("matmul_around_gflops", [])
+        top = max(peak["peak"], peak_end["peak"], *around)
         for entry in results.values():
             if "gflops" in entry:
                 entry["peak_fraction"] = entry["gflops"] / top
@@ -423,6 +432,9 @@ def table(doc: dict) -> str:
         for name, a in alone.items():
             rate = (f", {a['gflops']:.0f} GFLOP/s = {100 * a['peak_fraction']:.0f} % of peak"
                     if "peak_fraction" in a else "")
+            if "peak_fraction_around" in a:
+                rate += (f" ({100 * a['peak_fraction_around']:.0f} % of the GEMM rate just before and after it, "
+                         + " / ".join(f"{g:.0f}" for g in a["matmul_around_gflops"]) + " GFLOP/s)")
             lines.append(f"{name:<17}{a['p50_ms']:>8.2f}{a['p95_ms']:>8.2f}{a['p99_ms']:>8.2f}{a['max_ms']:>8.2f}"
                          f"{a['cpu_p50_ms']:>9.2f}{rate}")
     runs = {n: e["token_runs"] for n, e in doc["workloads"].items() if n.endswith("_decision") and e.get("token_runs")}

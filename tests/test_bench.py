@@ -59,7 +59,12 @@ def test_bench_json_has_every_workload_with_finite_percentiles(bench):
         a = doc["workloads"][name]["alone"]
         assert a["runs"] == doc["workloads"][name]["runs"] and a["p50_ms"] <= a["p99_ms"] <= a["max_ms"]
         assert all(_finite_positive(a[k]) for k in ("p50_ms", "p99_ms", "max_ms"))
-    assert 0 < doc["workloads"]["imagine_b128"]["alone"]["peak_fraction"] < 10
+    b128 = doc["workloads"]["imagine_b128"]["alone"]
+    assert 0 < b128["peak_fraction"] < 10 and len(b128["matmul_around_gflops"]) == 2
+    assert all(_finite_positive(g) for g in b128["matmul_around_gflops"]) and 0 < b128["peak_fraction_around"] < 10
+    assert b128["peak_fraction_around"] == pytest.approx(b128["gflops"] / max(b128["matmul_around_gflops"]))
+    assert b128["peak_fraction_around"] >= b128["peak_fraction"]  # the peak is the highest rate measured
+    assert "matmul_around_gflops" not in doc["workloads"]["cruise_decision"]["alone"]
     assert "alone" not in doc["workloads"]["imagine_b32"]
 
 
@@ -85,8 +90,9 @@ def test_bench_json_records_peak_flops_machine_providers_and_threads(bench):
     doc, _ = bench
     assert _finite_positive(doc["matmul_peak_gflops"]) and _finite_positive(doc["imagine_b128_gflops"])
     assert 0 < doc["imagine_b128_peak_fraction"] < 10
-    # the higher of the peaks measured before and after the workloads
-    assert doc["matmul_peak_gflops"] == max(doc["matmul"]["peak"], doc["matmul_end"]["peak"])
+    # the highest GEMM rate measured: before and after the workloads, and around the alone imagine
+    assert doc["matmul_peak_gflops"] == max(doc["matmul"]["peak"], doc["matmul_end"]["peak"],
+                                            *doc["workloads"]["imagine_b128"]["alone"]["matmul_around_gflops"])
     b128 = doc["workloads"]["imagine_b128"]
     assert b128["peak_fraction"] == pytest.approx(b128["gflops"] / doc["matmul_peak_gflops"])
     assert doc["providers"] == ["CPUExecutionProvider"]
