@@ -10,8 +10,8 @@ import pytest
 from aquawam_edge.layout import COMMAND_HIGH, COMMAND_LOW, FULL, GRIPPER_CLOSED_M, JOINT_TARGETS, THRUSTERS, H, K, neutral_command
 from aquawam_edge.mixer import unmix
 from aquawam_edge.planner import Planner, PlannerConfig
-from fakes.runtime_fakes import (BrokenPredictor, FakeEstimator, FakeOutcome, ToyPredictor, ToyWorld, object_world,
-                                 play_library, rest_state)
+from fakes.runtime_fakes import (AheadPredictor, BrokenPredictor, FakeEstimator, FakeOutcome, ToyPredictor, ToyWorld,
+                                 object_world, play_library, rest_state)
 
 TARGET_UP = np.array([0.0, 0.0, 0.012])
 
@@ -288,18 +288,6 @@ def test_prepare_after_each_decision_changes_no_decision():
             cmds.append(d.commands)
         runs.append(np.stack(cmds))
     np.testing.assert_array_equal(runs[0], runs[1])
-
-
-class AheadPredictor(ToyPredictor):
-    """A toy predictor that keeps what prepare_history was given (OnnxPredictor.prepare_history)."""
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        self.prepared: list[np.ndarray] = []
-
-    def prepare_history(self, rows: np.ndarray) -> bool:
-        self.prepared.append(np.array(rows))
-        return True
 
 
 def test_prepare_gives_the_predictor_that_imagined_the_rows_the_next_history_shares():

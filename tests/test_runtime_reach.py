@@ -10,7 +10,7 @@ from aquawam_edge.kinematics import matrix_to_rotvec, rotate, rotvec_to_matrix, 
 from aquawam_edge.layout import DT_S, FULL, GRIPPER_CLOSED_M, JOINT_TARGETS, H
 from aquawam_edge.planner import Planner, PlannerConfig
 from aquawam_edge.candidates import PulseConfig
-from fakes.runtime_fakes import FakeEstimator, FakeOutcome, ToyPredictor, ToyWorld, play_library, rest_state
+from fakes.runtime_fakes import AheadPredictor, FakeEstimator, FakeOutcome, ToyPredictor, ToyWorld, play_library, rest_state
 
 LEVER = np.array([0.364, 0.0, 0.362])
 
@@ -276,16 +276,8 @@ class _Batches(ToyPredictor):
         return super().imagine(state, history, actions)
 
 
-class _AheadBatches(_Batches):
+class _AheadBatches(AheadPredictor, _Batches):
     """_Batches that keeps what prepare_history was given (OnnxPredictor.prepare_history)."""
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        self.prepared: list[np.ndarray] = []
-
-    def prepare_history(self, rows: np.ndarray) -> bool:
-        self.prepared.append(np.array(rows))
-        return True
 
 
 def _near_object(full: ToyPredictor) -> tuple[Planner, ToyWorld]:

@@ -67,6 +67,18 @@ class ToyPredictor:
         return self.roll(state, actions)
 
 
+class AheadPredictor(ToyPredictor):
+    """A toy predictor that keeps what prepare_history was given (OnnxPredictor.prepare_history)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.prepared: list[np.ndarray] = []
+
+    def prepare_history(self, rows: np.ndarray) -> bool:
+        self.prepared.append(np.array(rows))
+        return True
+
+
 class BrokenPredictor(ToyPredictor):
     """Returns NaN (or huge values) in its output to test the rejection path."""
 
