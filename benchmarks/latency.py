@@ -402,7 +402,10 @@ def _f(x, fmt="{:.2f}") -> str:
 
 def table(doc: dict) -> str:
     m, th = doc["machine"], doc["threads"]
-    lines = [f"machine: {m['cpu']}, {m['cpus']} CPUs; onnxruntime {m['onnxruntime']}, numpy {m['numpy']}, "
+    cid = m.get("cpu_id") or {}
+    ident = (f" (family {cid.get('family', '?')} model {cid.get('model', '?')}; {' '.join(cid.get('simd', []))})"
+             if cid else "")
+    lines = [f"machine: {m['cpu']}{ident}, {m['cpus']} CPUs; onnxruntime {m['onnxruntime']}, numpy {m['numpy']}, "
              f"torch {m['torch'] or 'not installed'}; load average {m.get('load_average_1min')} -> "
              f"{m.get('load_average_1min_end')}",
              f"providers {doc['providers']}; onnxruntime threads intra {th['intra_op']} inter {th['inter_op']} "

@@ -23,11 +23,43 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+#: The vector extensions a GEMM's speed turns on, as /proc/cpuinfo names them.
+SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "avx512_vnni", "avx_vnni", "amx_tile",
+              "asimd", "sve")
+
+
+def cpu_id(cpuinfo: str | None = None) -> dict:
+    """The first processor's vendor, family, model and stepping and its SIMD_FLAGS, from /proc/cpuinfo
+    (``cpuinfo``: its text, for tests); {} where there is none. A model name such as "AMD EPYC" may
+    cover CPUs of 4× different GEMM rates (README "Latency", "A slower host")."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return {}
+    fields: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        if not line.strip():
+            if fields:
+                break  # the first processor's block only
+            continue
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    if not fields:
+        return {}
+    flags = set((fields.get("flags") or fields.get("Features") or "").split())
+    out = {k: fields[f] for k, f in (("vendor", "vendor_id"), ("family", "cpu family"), ("model", "model"),
+                                      ("stepping", "stepping")) if f in fields}
+    out["simd"] = [f for f in SIMD_FLAGS if f in flags]
+    return out
+
+
 def machine_info() -> dict:
-    """CPU model, cores, OS, Python and library versions (torch only if already importable)."""
+    """CPU model (and its cpu_id), cores, OS, Python and library versions (torch only if already
+    importable)."""
     import onnxruntime as ort
 
-    info = {"cpu": cpu_model(), "cpus": os.cpu_count(), "platform": platform.platform(),
+    info = {"cpu": cpu_model(), "cpu_id": cpu_id(), "cpus": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(), "numpy": np.__version__, "onnxruntime": ort.__version__}
     try:
         import torch

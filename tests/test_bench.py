@@ -97,10 +97,25 @@ def test_bench_json_records_peak_flops_machine_providers_and_threads(bench):
     assert b128["peak_fraction"] == pytest.approx(b128["gflops"] / doc["matmul_peak_gflops"])
     assert doc["providers"] == ["CPUExecutionProvider"]
     assert doc["threads"]["intra_op"] >= 1 and doc["threads"]["global_pool"]
-    assert {"cpu", "onnxruntime", "numpy", "torch", "python"} <= set(doc["machine"])
+    assert {"cpu", "cpu_id", "onnxruntime", "numpy", "torch", "python"} <= set(doc["machine"])
     assert doc["torch_eager"]["available"] and max(doc["torch_eager"]["parity_max_abs"].values()) < 1e-3
     assert isinstance(doc["guard"]["ok"], bool)
     assert doc["block"] == 1 and doc["threads"]["shards"] == len(doc["part_speed"]["predictor_19"])
+
+
+def test_cpu_id_reads_the_first_processor_of_cpuinfo():
+    """Family, model, stepping and the SIMD flags a GEMM's speed turns on: two EPYCs of one model
+    name can differ 4× in GEMM rate (README "Latency")."""
+    from benchmarks.machine import cpu_id
+
+    text = ("processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 23\nmodel\t\t: 1\n"
+            "model name\t: AMD EPYC\nstepping\t: 2\nflags\t\t: fpu sse4_2 avx fma avx2 sha_ni\n\n"
+            "processor\t: 1\ncpu family\t: 25\nflags\t\t: avx512f\n")
+    assert cpu_id(text) == {"vendor": "AuthenticAMD", "family": "23", "model": "1", "stepping": "2",
+                            "simd": ["sse4_2", "avx", "avx2", "fma"]}
+    assert cpu_id("") == {}
+    arm = cpu_id("processor\t: 0\nFeatures\t: fp asimd sve\nCPU part\t: 0xd42\n")
+    assert arm == {"simd": ["asimd", "sve"]}
 
 
 def test_bench_prints_a_table_of_the_workloads(bench):
