@@ -125,8 +125,9 @@ class _PlannerSource:
         tot = np.array([t.total_ms for t in self.timings]) if self.timings else np.zeros(1)
         prep = np.array(self.prepare_ms) if self.prepare_ms else np.zeros(1)
         return {"decisions": len(self.timings), "prepare_p50_ms": float(np.percentile(prep, 50)),
-                "prepare_max_ms": float(prep.max()), "prepare_cut": self.prepare_cut, "p50_ms": float(np.percentile(tot, 50)),
-                "p99_ms": float(np.percentile(tot, 99)), "max_ms": float(tot.max())}
+                "prepare_max_ms": float(prep.max()), "prepare_cut": self.prepare_cut,
+                "p50_ms": float(np.percentile(tot, 50)), "p99_ms": float(np.percentile(tot, 99)),
+                "max_ms": float(tot.max())}
 
 
 class RuntimeSource(_PlannerSource):
