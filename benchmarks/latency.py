@@ -25,9 +25,10 @@ again right before and right after the alone imagine at B = 128 (``matmul_around
 the last workload; the highest is the peak the FLOP rates are a fraction of (this host's speed drifts
 over a run's minutes, and the higher peak gives the lower, safer fraction). The alone imagine's
 ``peak_fraction_around`` is its fraction of the higher of the two measured around it: the rate of
-the same minutes, where the peak may come from another phase of the host. The predictor's FLOPs are counted from its weight shapes.
-A printed table and, with ``--json``, a file; times are never judged here, only ``--guard`` (the
-onnxruntime path must not be slower than torch eager for imagine at B = 128, measured in this run).
+the same minutes, where the peak may come from another phase of the host. The predictor's FLOPs are
+counted from its weight shapes. A printed table and, with ``--json``, a file; times are never judged
+here, only ``--guard`` (the onnxruntime path must not be slower than torch eager for imagine at
+B = 128, measured in this run).
 """
 
 from __future__ import annotations
@@ -358,7 +359,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
                 entry["alone"]["peak_fraction_around"] = entry["alone"]["gflops"] / max(around)
         machine["load_average_1min_end"] = machine_info().get("load_average_1min")
         peak_end = matmul_peak_gflops(args.threads, reps=3 if args.quick else 5)
-        around = results["imagine_b128"].get("alone", {}).get("matmul_around_gflops", [])
+        around = [g for e in results.values() for g in (e.get("alone") or {}).get("matmul_around_gflops", ())]
         top = max(peak["peak"], peak_end["peak"], *around)
         for entry in results.values():
             if "gflops" in entry:

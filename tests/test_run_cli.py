@@ -160,7 +160,8 @@ def test_run_with_a_missing_bundle_or_a_bad_dvl_port_exits_with_a_message_not_a_
 
 def test_the_sources_idle_prepares_the_next_decision_and_times_it():
     """The bridge's decision worker calls idle() after handing a plan over: Planner.prepare, timed
-    (a request that comes meanwhile stops it at its next piece: counted in prepare_cut), and reported beside the decisions' latency."""
+    (a request that comes meanwhile stops it at its next piece: counted in prepare_cut), and reported
+    beside the decisions' latency."""
     from aquawam_edge.run_cli import _PlannerSource
 
     class Prepares:
