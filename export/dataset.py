@@ -36,7 +36,8 @@ class DatasetChangedError(AquawamError):
 class Episode:
     """One recording. states [T, S] SI, commands [T, 13] SI; closures index rows of ``states``;
     withheld_from_step: in a blind flight, the first step the runtime flew without its DVL (-1: none;
-    the recorded states keep the DVL's readings throughout; not part of the digest)."""
+    the recorded states keep the DVL's readings throughout). Training and the trust calibration read
+    it, so the digest covers it (only where it is set: every other episode's digest is as before)."""
 
     name: str
     states: np.ndarray
@@ -66,6 +67,8 @@ class Episode:
             h.update(f"{a.dtype.str}{a.shape}".encode())
             h.update(a.tobytes())
         h.update(self.kind.encode())
+        if self.withheld_from_step >= 0:
+            h.update(f"withheld_from_step={self.withheld_from_step}".encode())
         return h.hexdigest()
 
 

@@ -194,6 +194,17 @@ def test_fingerprint_round_trips_through_files_and_detects_change(tmp_path):
         loaded.verify()
 
 
+def test_the_digest_covers_where_a_blind_flight_lost_its_dvl():
+    """Training and the trust calibration read withheld_from_step: two blind flights that differ
+    only there are different data. An episode without it keeps the digest it always had."""
+    from dataclasses import replace
+
+    e = synthetic_episodes(1, 60, 19).episodes[0]
+    blind = replace(e, kind="blind", withheld_from_step=30)
+    assert replace(blind, withheld_from_step=31).digest != blind.digest
+    assert replace(blind, withheld_from_step=-1).digest == replace(e, kind="blind").digest
+
+
 def test_training_stops_when_the_dataset_changes_mid_run(tmp_path):
     _save(synthetic_episodes(3, 60, 19), tmp_path / "d")
     es = EpisodeSet.load(tmp_path / "d")
