@@ -91,10 +91,26 @@ def make_bundle(out: Path, data: Path, work: Path, workers: int, threads: int, f
     size = sum(p.stat().st_size for p in out.iterdir())
     info = {"timings_s": timings, "bundle_bytes": size, "recipe": RECIPE, "blind_flights": blind,
             "workers": workers, "torch_threads": threads,
-            "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
-                        "load_average_at_end": os.getloadavg()}}
+            "machine": {**machine(), "load_average_at_end": os.getloadavg()}}
     (out.parent / "make_bundle_timing.json").write_text(json.dumps(info, indent=1))
     return info
+
+
+def machine() -> dict:
+    """What a regenerated bundle's bits depend on besides the code and the settings: the CPU (its
+    family and model, and the SIMD paths numpy dispatches to on it) and the library versions. Two
+    hosts that share them collect the same dataset bit for bit; an earlier host did not
+    (models/README.md, "The same run on other hosts")."""
+    import mujoco
+    import numpy as np
+    import torch
+
+    from benchmarks.machine import cpu_id, cpu_model
+
+    simd = np.show_config(mode="dicts").get("SIMD Extensions", {})
+    return {"cpu": cpu_model(), "cpu_id": cpu_id(), "numpy_simd_found": list(simd.get("found", [])),
+            "cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+            "numpy": np.__version__, "mujoco": mujoco.__version__, "torch": torch.__version__}
 
 
 def ablations(data: Path, work: Path, out_json: Path, threads: int) -> dict:

@@ -236,3 +236,17 @@ def test_a_blind_flight_flies_blind_on_the_runtime_and_records_what_the_dvl_meas
     assert ev["decisions"] - ev["blind_decisions"] == 6 and ev["blind_decisions"] >= 9, ev
     # the recording keeps the DVL's velocity and altitude (and every IMU channel) throughout
     assert out["dvl_valid"] and out["finite"]
+
+
+def test_make_bundle_records_what_the_datasets_bits_depend_on():
+    """The timing file's machine: the CPU's family and model, numpy's SIMD paths, the library
+    versions (a dataset is the same bit for bit only where these are; models/README.md)."""
+    import mujoco
+
+    from export.make_bundle import machine
+
+    m = machine()
+    assert {"cpu", "cpu_id", "numpy_simd_found", "cpus", "python", "numpy", "mujoco", "torch"} <= set(m)
+    assert m["numpy"] == np.__version__ and m["mujoco"] == mujoco.__version__
+    assert isinstance(m["numpy_simd_found"], list)
+    json.dumps(m)  # it goes into make_bundle_timing.json
