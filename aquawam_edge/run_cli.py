@@ -84,7 +84,8 @@ class _PlannerSource:
         self.monitor = monitor or LatencyMonitor()
         self.timings: list = []
         self.prepare_ms: list[float] = []  # each idle()'s Planner.prepare, ms
-        self.prepare_cut = 0  # prepares that stopped early for a request (the decision did the rest)
+        # prepares stopped early: a request came (the decision did the rest), or the worker closed
+        self.prepare_cut = 0
         self.modes: dict[str, int] = {}
 
     @property

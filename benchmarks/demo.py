@@ -136,7 +136,7 @@ def _print(name: str, r: dict) -> None:
           + (f"; tokens whole/from the prepared rows {r['token_runs']['whole']}/{r['token_runs']['rest']}"
              if r.get("token_runs") else "")
           + f"; prepare() between decisions p50/max {lat['prepare_p50_ms']:.1f}/{lat['prepare_max_ms']:.1f} ms, "
-          f"{lat.get('prepare_cut', 0)} stopped early for a request")
+          f"{lat.get('prepare_cut', 0)} stopped early (a request, or the end)")
 
 
 def run(args: argparse.Namespace) -> int:
