@@ -21,12 +21,14 @@ second framework's weights go through the caches between two decisions. After ea
 planner's ``prepare()`` runs untimed, as the runtime runs it after publishing a decision (the next
 decision's random draws and the GRU over the rows its history will share,
 aquawam_edge.planner.Planner.prepare). The fp32 matmul peak is measured first, before the runtime's sessions exist,
-again right before and right after the alone imagine at B = 128 (``matmul_around_gflops``), and after
-the last workload; the highest is the peak the FLOP rates are a fraction of (this host's speed drifts
-over a run's minutes, and the higher peak gives the lower, safer fraction). The alone imagine's
-``peak_fraction_around`` is its fraction of the higher of the two measured around it: the rate of
-the same minutes, where the peak may come from another phase of the host. The predictor's FLOPs are
-counted from its weight shapes. A printed table and, with ``--json``, a file; times are never judged
+again right before and right after each alone block with a FLOP count (``matmul_around_gflops``),
+and after the last workload; the highest is the peak the FLOP rates are a fraction of (this host's
+speed drifts over a run's minutes, and the higher peak gives the lower, safer fraction). An alone
+block's ``peak_fraction_around`` is its fraction of the higher of the two measured around it: the
+rate of the same minutes, where the peak may come from another phase of the host. The predictor's
+FLOPs are counted from its weight shapes: imagine()'s whole, and a decision's candidate rows
+(``_decision_gflop``; since 2026-12-22), so a decision's GFLOP/s and fraction of peak say how near
+its GEMM floor it runs on whatever host it runs on. A printed table and, with ``--json``, a file; times are never judged
 here, only ``--guard`` (the onnxruntime path must not be slower than torch eager for imagine at
 B = 128, measured in this run).
 """
@@ -251,6 +253,19 @@ def _planner(vehicle, full, nets, outcome):
     return Planner(vehicle, full, nets.library, nets.estimator, outcome, PlannerConfig(trust=nets.trust))
 
 
+def _decision_gflop(bundle, n_cruise: int, n_pulse: int) -> dict[str, float | None]:
+    """GFLOP of each decision's candidate rows (machine.predictor_flops' per_candidate): the cruise
+    decision's two rounds of ``n_cruise`` on the vehicle predictor, the pulse decision's ``n_pulse`` on
+    the full one. Their tokens are left out (most of each runs between decisions, from the prepared
+    rows), as is the rest of a decision's work, so a decision's rate is the least its GEMMs ran at
+    and its floor at the machine's peak is gflop / peak; None without the ``onnx`` package."""
+    calls = H // K
+    cruise = predictor_flops(bundle.model_path("predictor", VEHICLE.dim), n_cruise, calls)
+    pulse = predictor_flops(bundle.model_path("predictor", FULL.dim), n_pulse, calls)
+    return {"cruise_decision": 2 * cruise["per_candidate"] / 1e9 if cruise else None,
+            "pulse_decision": pulse["per_candidate"] / 1e9 if pulse else None}
+
+
 def run_benchmark(args: argparse.Namespace) -> dict:
     """Every workload; returns the JSON document (see the module docstring)."""
     from aquawam_edge.bundle import load_bundle
@@ -284,6 +299,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         n_pulse = 1 + ort_planner.pulses.config.per_direction * ort_planner.pulses.select_directions(
             pulse.state[FULL.object_pos] - (0.0, 0.0, ort_planner.config.pulse_score.target_above_m),
             pulse.state[FULL.velocity])
+        decision_gflop = _decision_gflop(bundle, ort_planner.config.cruise.n_candidates, int(n_pulse))
         for planner in filter(None, (ort_planner, torch_planner)):
             for observations, mode in ((cruises, "cruise"), (pulses, "pulse")):
                 for obs in observations:
@@ -336,6 +352,9 @@ def run_benchmark(args: argparse.Namespace) -> dict:
                 if flops[b]:
                     entry["gflop"] = flops[b]["total"] / 1e9
                     entry["gflops"] = flops[b]["total"] / (entry["p50_ms"] * 1e-3) / 1e9
+            if decision_gflop.get(name):
+                entry["gflop"] = decision_gflop[name]
+                entry["gflops"] = entry["gflop"] / (entry["p50_ms"] * 1e-3)
             if name == "pulse_decision":
                 entry["candidates"] = int(n_pulse)
             if name == "cruise_decision":

@@ -64,7 +64,13 @@ def test_bench_json_has_every_workload_with_finite_percentiles(bench):
     assert all(_finite_positive(g) for g in b128["matmul_around_gflops"]) and 0 < b128["peak_fraction_around"] < 10
     assert b128["peak_fraction_around"] == pytest.approx(b128["gflops"] / max(b128["matmul_around_gflops"]))
     assert b128["peak_fraction_around"] >= b128["peak_fraction"]  # the peak is the highest rate measured
-    assert "matmul_around_gflops" not in doc["workloads"]["cruise_decision"]["alone"]
+    for name in DECISIONS:  # their candidate rows' FLOPs: the decision's rate, around its alone block too
+        e = doc["workloads"][name]
+        assert _finite_positive(e["gflop"]) and e["gflops"] == pytest.approx(e["gflop"] / (e["p50_ms"] * 1e-3))
+        assert 0 < e["peak_fraction"] < 10 and len(e["alone"]["matmul_around_gflops"]) == 2
+    # two rounds of 128 rows against one imagine at B = 128 (its token included): twice its rows' FLOPs
+    cruise, b128_flops = doc["workloads"]["cruise_decision"], doc["imagine_flops"]["128"]
+    assert cruise["gflop"] == pytest.approx(2 * b128_flops["per_candidate"] / 1e9)
     assert "alone" not in doc["workloads"]["imagine_b32"]
 
 
@@ -92,7 +98,8 @@ def test_bench_json_records_peak_flops_machine_providers_and_threads(bench):
     assert 0 < doc["imagine_b128_peak_fraction"] < 10
     # the highest GEMM rate measured: before and after the workloads, and around the alone imagine
     assert doc["matmul_peak_gflops"] == max(doc["matmul"]["peak"], doc["matmul_end"]["peak"],
-                                            *doc["workloads"]["imagine_b128"]["alone"]["matmul_around_gflops"])
+                                            *(g for n in DECISIONS + ("imagine_b128",)
+                                              for g in doc["workloads"][n]["alone"]["matmul_around_gflops"]))
     b128 = doc["workloads"]["imagine_b128"]
     assert b128["peak_fraction"] == pytest.approx(b128["gflops"] / doc["matmul_peak_gflops"])
     assert doc["providers"] == ["CPUExecutionProvider"]
