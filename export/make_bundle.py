@@ -100,7 +100,7 @@ def machine() -> dict:
     """What a regenerated bundle's bits depend on besides the code and the settings: the CPU (its
     family and model, and the SIMD paths numpy dispatches to on it) and the library versions. Two
     hosts that share them collect the same dataset bit for bit; an earlier host did not
-    (models/README.md, "The same run on other hosts")."""
+    (models/README.md, "The same run on a third host")."""
     import mujoco
     import numpy as np
     import torch

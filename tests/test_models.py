@@ -196,7 +196,8 @@ def test_fingerprint_round_trips_through_files_and_detects_change(tmp_path):
 
 def test_the_digest_covers_where_a_blind_flight_lost_its_dvl():
     """Training and the trust calibration read withheld_from_step: two blind flights that differ
-    only there are different data. An episode without it keeps the digest it always had."""
+    only there are different data. Unset (-1) it is not hashed, so a play or demonstration episode
+    keeps its digest (a collection of those keeps its fingerprint: models/README.md)."""
     from dataclasses import replace
 
     e = synthetic_episodes(1, 60, 19).episodes[0]
