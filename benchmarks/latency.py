@@ -346,15 +346,14 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             entry["torch_eager_p99_ms"] = t["p99_ms"] if t else None
             entry["torch_eager_cpu_p50_ms"] = t["cpu_p50_ms"] if t else None
             entry["speedup_vs_torch"] = t["p50_ms"] / entry["p50_ms"] if t else None
+            gflop = decision_gflop.get(name)
             if name.startswith("imagine_b"):
                 b = int(name[len("imagine_b"):])
                 entry["batch"] = b
-                if flops[b]:
-                    entry["gflop"] = flops[b]["total"] / 1e9
-                    entry["gflops"] = flops[b]["total"] / (entry["p50_ms"] * 1e-3) / 1e9
-            if decision_gflop.get(name):
-                entry["gflop"] = decision_gflop[name]
-                entry["gflops"] = entry["gflop"] / (entry["p50_ms"] * 1e-3)
+                gflop = flops[b]["total"] / 1e9 if flops[b] else None
+            if gflop:
+                entry["gflop"] = gflop
+                entry["gflops"] = gflop / (entry["p50_ms"] * 1e-3)
             if name == "pulse_decision":
                 entry["candidates"] = int(n_pulse)
             if name == "cruise_decision":

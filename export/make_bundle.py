@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import sys
 import time
@@ -103,14 +102,11 @@ def machine() -> dict:
     (models/README.md, "The same run on a third host")."""
     import mujoco
     import numpy as np
-    import torch
 
-    from benchmarks.machine import cpu_id, cpu_model
+    from benchmarks.machine import machine_info
 
     simd = np.show_config(mode="dicts").get("SIMD Extensions", {})
-    return {"cpu": cpu_model(), "cpu_id": cpu_id(), "numpy_simd_found": list(simd.get("found", [])),
-            "cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
-            "numpy": np.__version__, "mujoco": mujoco.__version__, "torch": torch.__version__}
+    return {**machine_info(), "numpy_simd_found": list(simd.get("found", [])), "mujoco": mujoco.__version__}
 
 
 def ablations(data: Path, work: Path, out_json: Path, threads: int) -> dict:
