@@ -1,16 +1,18 @@
 """A study of the 19-dim predictor's training loss and of where its held-out error lies (issue 4).
 
     python -m export.loss_study train E0 [--data D] [--out O]      # -> O/E0.json, O/E0.pt (~4 min)
-    python -m export.loss_study breakdown E0                       # -> O/E0_breakdown.json
+    python -m export.loss_study breakdown E0 [--checkpoint C]      # -> O/E0_breakdown.json
     python -m export.loss_study fit E0                             # -> O/E0_fit.json
 
 ``train`` trains one variant with the shipped recipe (1500 steps, one torch thread) changed only as
 VARIANTS says (velocity-channel weight, an end-position term, dropout, learning rate, training
 seed) and writes the held-out ``predictor_report``; the nominal network always gets the same loss,
 so the baseline stays equally trained. ``breakdown`` splits the held-out error by episode kind,
-current and thruster efficiency, and measures the floors that the DVL's noise sets, from the true
-body velocity the episodes store: a predictor with perfect dynamics started from the measured v_t,
-and the true future itself, scored against the measured future; it also splits the error by the yaw
+current and thruster efficiency, and measures the floors that the DVL's noise sets (``dvl_floors``),
+from the true body velocity the episodes store: a predictor with perfect dynamics started from the
+measured v_t, and the DVL's noise-free future reading itself, scored against the measured future (the
+reading is the velocity of the DVL's mount point, v + ω × r, not the centre of mass's v); with
+``--checkpoint`` it breaks down a training checkpoint's predictor instead. It also splits the error by the yaw
 turned over the horizon and the current (a current fixed in the world turns in the body frame).
 E9 adds that turning as kinematics (``CurrentKinematics``); its breakdown says how well the token
 knows the current (|ĉ_b| against the episode's |c|). ``fit`` compares 20,000 training
@@ -32,10 +34,10 @@ import torch
 
 from aquawam_edge import layout as L
 from export.cli_train import _finite
-from export.dataset import EpisodeSet, NormStats, Windows, make_windows
+from export.dataset import BLIND_KIND, EpisodeSet, NormStats, Windows, make_windows
 from export.models import Predictor, PredictorConfig
 from export.train import (FossenLinear, TrainConfig, _fit, _learned_channels, _t, constant_velocity,
-                          end_position_error, predicted_velocity, predictor_report, rmse)
+                          end_position_error, load_checkpoint, predicted_velocity, predictor_report, rmse)
 
 OUT = Path("runs/loss_study")
 DATA = Path("data/aquawam-v1b")
@@ -155,10 +157,13 @@ def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epo
     return model, losses, scale
 
 
-def load_split(cfg: TrainConfig):
+def load_split(cfg: TrainConfig | dict):
+    """(all, train, held-out) of DATA as training splits it (cfg: a TrainConfig or a checkpoint's
+    recorded config); the held-out part without blind flights, as the training report has it."""
     es = EpisodeSet.load(DATA)
-    train, held = es.split(cfg.held_out_fraction, cfg.seed)
-    return es, train, held
+    c = vars(cfg) if isinstance(cfg, TrainConfig) else {**vars(TrainConfig()), **cfg}
+    train, held = es.split(c["held_out_fraction"], c["seed"])
+    return es, train, held.select(lambda e: e.kind != BLIND_KIND)
 
 
 def same_rows(w: Windows, history: int) -> Windows:
@@ -241,10 +246,60 @@ def _stats(mask, pv, nv, fv, cv, true, grasp):
     return out
 
 
-def cmd_breakdown(name: str) -> None:
-    cfg = TrainConfig(progress=False)
-    _, train, held = load_split(cfg)
-    model = _load(name)
+def dvl_offset() -> np.ndarray:
+    """The DVL's mount point in the hull frame, m (sim.model.dvl_offset_m: 12.5 cm under the centre of mass)."""
+    from sim.model import dvl_offset_m
+    from sim.params import VehicleParams
+
+    return dvl_offset_m(VehicleParams())
+
+
+def dvl_expected_reading(v_true: np.ndarray, angular_rate: np.ndarray, offset_m: np.ndarray) -> np.ndarray:
+    """What a noise-free DVL reads, [..., 3]: the velocity of its mount point, v + ω × r. The
+    episodes store the centre of mass's v; ω here is the measured rate (its noise, 2 mrad/s, moves
+    the reading by 0.25 mm/s)."""
+    return v_true + np.cross(angular_rate, np.broadcast_to(offset_m, angular_rate.shape))
+
+
+def dvl_floors(hw: Windows, truth_v: np.ndarray, pv: np.ndarray, nv: np.ndarray, grasp: np.ndarray,
+               offset_m: np.ndarray | None = None) -> dict:
+    """The errors that the DVL's own noise leaves a perfect predictor, on the windows ``hw``.
+
+    truth_v: the episodes' true (centre-of-mass) body velocity, concatenated as ``hw``'s rows index
+    them. The reference is the DVL's noise-free reading (dvl_expected_reading), not the centre of
+    mass's v: the two differ by ω × r, which the state's own ω predicts, so it is no noise."""
+    offset_m = dvl_offset() if offset_m is None else np.asarray(offset_m, float)
+    clean = dvl_expected_reading(truth_v, hw._s[:, L.StateLayout.angular_rate], offset_m)
+    meas_fut = hw.future[:, :, _VEL]
+    fut_c, fut_t = clean[hw._span(1, hw.horizon + 1)], truth_v[hw._span(1, hw.horizon + 1)]
+    oracle = hw.state[:, None, _VEL] + (fut_c - clean[hw.rows][:, None])  # perfect dynamics from the measured v_t
+
+    def scored(pred: np.ndarray, ref: np.ndarray) -> dict:
+        epe = end_position_error(pred[grasp], ref[grasp])
+        return {"rmse": rmse(pred, ref), "epe_med_grasp": float(np.median(epe)) if len(epe) else None}
+
+    return {"dvl_offset_m": offset_m.tolist(),
+            "dvl_noise_rms_m_s": rmse(meas_fut, fut_c),
+            "dvl_minus_com_velocity_rms_m_s": rmse(meas_fut, fut_t),
+            "oracle_from_measured_vt": scored(oracle, meas_fut),
+            "clean_future_vs_measured": scored(fut_c, meas_fut),
+            "predictor_vs_clean": scored(pv, fut_c),
+            "nominal_vs_clean": scored(nv, fut_c),
+            "predictor_vs_com_truth": scored(pv, fut_t)}
+
+
+def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
+    """checkpoint: break down that training checkpoint's 19-dim predictor (`aquawam train`'s, on the
+    split its config recorded) instead of the variant's .pt; ``name`` then names the output only."""
+    if checkpoint is None:
+        es, train, held = load_split(TrainConfig(progress=False))
+        model, source = _load(name), {"variant": name}
+    else:
+        models, fingerprint, extra = load_checkpoint(checkpoint)
+        es, train, held = load_split(extra.get("report", {}).get("config") or {})
+        model = models[f"predictor_{S}"].eval()
+        source = {"checkpoint": str(checkpoint), "checkpoint_dataset_fingerprint": fingerprint}
+    source.update(data=str(DATA), dataset_fingerprint=es.fingerprint)
     h19 = held.at_scale(S)
     hist = HISTORY_STEPS.get(name, L.HISTORY)
     tr_w, hw = make_windows(train.at_scale(S), history=hist), make_windows(h19, history=hist)
@@ -291,24 +346,12 @@ def cmd_breakdown(name: str) -> None:
         if "sq_err_sum" in v:
             v["share_of_pred_sq_err"] = v.pop("sq_err_sum") / float(tot)
 
-    # noise floors: DVL (measured) vs truth velocity, same windows
-    tv = np.concatenate(truth)
-    fut_t = tv[hw._span(1, hw.horizon + 1)]
-    now_t, now_m = tv[hw.rows], hw.state[:, _VEL]
-    oracle = now_m[:, None] + (fut_t - now_t[:, None])  # perfect dynamics, started from the measured v_t
-    floors = {"dvl_noise_rms_m_s": rmse(true, fut_t),
-              "oracle_from_measured_vt": {"rmse": rmse(oracle, true),
-                                          "epe_med_grasp": float(np.median(end_position_error(oracle[grasp], true[grasp])))},
-              "truth_future_vs_measured": {"rmse": rmse(fut_t, true),
-                                           "epe_med_grasp": float(np.median(end_position_error(fut_t[grasp], true[grasp])))},
-              "predictor_vs_truth": {"rmse": rmse(pv, fut_t),
-                                     "epe_med_grasp": float(np.median(end_position_error(pv[grasp], fut_t[grasp])))},
-              "nominal_vs_truth": {"rmse": rmse(nv, fut_t),
-                                   "epe_med_grasp": float(np.median(end_position_error(nv[grasp], fut_t[grasp])))}}
+    # the floors the DVL's noise sets, from the true velocity the episodes store (dvl_floors)
+    floors = dvl_floors(hw, np.concatenate(truth), pv, nv, grasp)
     # error growth over the horizon
     horizon = {"rmse_at_k_pred": [rmse(pv[:, k], true[:, k]) for k in (0, 4, 9, 14, 19)],
                "rmse_at_k_nom": [rmse(nv[:, k], true[:, k]) for k in (0, 4, 9, 14, 19)]}
-    res = {"name": name, "breakdown": out, "floors": floors, "horizon": horizon}
+    res = {"name": name, **source, "breakdown": out, "floors": floors, "horizon": horizon}
     if isinstance(model, CurrentKinematics):  # how well d_t knows the current: |ĉ_b| against |c|
         with torch.no_grad():
             c_hat = np.concatenate([np.linalg.norm(model.current_estimate(
@@ -351,16 +394,20 @@ def main() -> None:
     torch.set_num_threads(1)
     p = argparse.ArgumentParser(prog="python -m export.loss_study", description=__doc__.splitlines()[0])
     p.add_argument("cmd", choices=("train", "breakdown", "fit"))
-    p.add_argument("name", choices=sorted(VARIANTS))
+    p.add_argument("name", help=f"a variant ({', '.join(sorted(VARIANTS))}); with --checkpoint, any name")
     p.add_argument("--steps", type=int, default=1500)
     p.add_argument("--data", type=Path, default=DATA, help="episodes (default data/aquawam-v1b)")
     p.add_argument("--out", type=Path, default=OUT, help="results folder (default runs/loss_study)")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="breakdown: a training checkpoint's 19-dim predictor instead of the variant's .pt")
     p.add_argument("--reference", type=Path, default=None,
                    help="train: an E0 .pt to score on the same held-out rows (for E10/E11's longer history)")
     a = p.parse_args()
+    if a.name not in VARIANTS and not (a.cmd == "breakdown" and a.checkpoint is not None):
+        p.error(f"argument name: invalid choice: {a.name!r} (choose from {', '.join(sorted(VARIANTS))})")
     OUT, DATA = a.out, a.data
     OUT.mkdir(parents=True, exist_ok=True)
-    {"train": lambda: cmd_train(a.name, a.steps, a.reference), "breakdown": lambda: cmd_breakdown(a.name),
+    {"train": lambda: cmd_train(a.name, a.steps, a.reference), "breakdown": lambda: cmd_breakdown(a.name, a.checkpoint),
      "fit": lambda: cmd_fit(a.name)}[a.cmd]()
 
 

@@ -72,6 +72,12 @@ def _v(x) -> str:
     return " ".join(f"{float(a):.6g}" for a in x)
 
 
+def dvl_offset_m(p: VehicleParams) -> np.ndarray:
+    """Where the DVL sits in the hull frame (FRD, from the centre of mass), m: under the hull, on its
+    centre line. It reads the velocity of that point, v + ω × r, not the centre of mass's v."""
+    return np.array([0.0, 0.0, p.hull.size_m[2] / 2])
+
+
 def _hull_xml(p: VehicleParams) -> str:
     h, t, a = p.hull, p.thrusters, p.arm
     m_iso = p.isotropic_added_mass_kg
@@ -98,7 +104,7 @@ def _hull_xml(p: VehicleParams) -> str:
       <geom name="hull_top" type="box" pos="0 0 {-sz * 0.9}" size="{sx * 0.9} {sy * 0.55} {sz * 0.1}"
             rgba="0.85 0.85 0.8 1" mass="0"/>
       <site name="imu" pos="0 0 0"/>
-      <site name="dvl" pos="0 0 {sz}"/>
+      <site name="dvl" pos="{_v(dvl_offset_m(p))}"/>
       <site name="pressure" pos="{-sx} 0 0"/>
 {sites}
       <camera name="front" pos="{sx + 0.005} 0 0" xyaxes="0 1 0 0 0 -1" fovy="80"/>

@@ -69,3 +69,52 @@ def test_a_longer_history_variant_is_scored_on_the_same_rows_as_the_16_step_refe
     assert set(long.rows) < set(make_windows(es).rows)
     with pytest.raises(ValueError, match="48 history steps"):
         same_rows(short, 48)
+
+
+def test_dvl_reads_its_mount_point_not_the_centre_of_mass():
+    """The floors' reference (dvl_expected_reading) is what the SITL's DVL reads without noise: v + ω × r
+    at sim.model.dvl_offset_m, on a hull that rolls, pitches and yaws."""
+    from dataclasses import replace
+
+    from export.loss_study import dvl_expected_reading, dvl_offset
+    from sim.env import AquaEnv, EnvConfig, EpisodeSpec
+    from sim.identify import body_command
+    from sim.params import SensorParams, VehicleParams
+
+    quiet = replace(SensorParams(), dvl_velocity_std_m_s=0.0, gyro_std_rad_s=0.0, gyro_bias_std_rad_s=0.0)
+    env = AquaEnv(EnvConfig(vehicle=VehicleParams(sensors=quiet)))
+    env.reset(seed=3, options={"episode": EpisodeSpec(current_world_m_s=(0.0, 0.0, 0.0))})
+    off_com, off_mount = [], []
+    for k in range(20):
+        obs, *_, info = env.step(body_command(0.3, 0.0, 0.0, 0.8 * (-1) ** (k // 4), 0.8 * (-1) ** (k // 3), 0.6))
+        s = obs["state"]
+        v, w = info["truth"].velocity_body_m_s, s[L.StateLayout.angular_rate]
+        off_com.append(np.abs(s[L.StateLayout.velocity] - v).max())
+        off_mount.append(np.abs(s[L.StateLayout.velocity] - dvl_expected_reading(v, w, dvl_offset())).max())
+    # MuJoCo's sensors read before a step's last physics substep moves the hull: that lag (0.6 mm/s
+    # in this hard turn) is all that is left once ω × r is taken off; ω × r itself is 4 cm/s here
+    assert max(off_mount) < 1e-3 and max(off_com) > 20 * max(off_mount)
+
+
+def test_dvl_floors_count_only_the_noise():
+    """Readings = v + ω × r + white noise σ: the floors recover σ (not σ plus the lever arm), and a
+    predictor that outputs the noise-free reading scores σ against the measured future."""
+    from export.dataset import Windows
+    from export.loss_study import dvl_expected_reading, dvl_floors
+
+    rng = np.random.default_rng(0)
+    n, sigma, r = 4000, 0.003, np.array([0.0, 0.0, 0.125])
+    t = np.arange(n) * L.DT_S
+    v = np.stack([0.1 * np.sin(0.3 * t), 0.05 * np.cos(0.2 * t), 0.01 * np.sin(t)], 1)
+    w = np.stack([0.2 * np.sin(2.0 * t), 0.2 * np.cos(1.5 * t), 0.1 * np.ones(n)], 1)
+    s = np.zeros((n, S), np.float32)
+    s[:, L.StateLayout.angular_rate] = w
+    s[:, L.StateLayout.velocity] = dvl_expected_reading(v, w, r) + rng.normal(0.0, sigma, (n, 3))
+    hw = Windows(np.arange(L.HISTORY, n - L.H - 1), s, np.zeros((n, L.COMMAND_DIM), np.float32), L.HISTORY, L.H)
+    clean = dvl_expected_reading(v, w, r)[hw._span(1, hw.horizon + 1)].astype(np.float32)
+    f = dvl_floors(hw, v, clean, clean, np.ones(len(hw), bool), r)
+    assert f["dvl_noise_rms_m_s"] == pytest.approx(sigma, rel=0.05)
+    assert f["dvl_minus_com_velocity_rms_m_s"] > 2 * sigma  # the lever arm is most of that difference
+    assert f["clean_future_vs_measured"]["rmse"] == pytest.approx(sigma, rel=0.05)
+    assert f["oracle_from_measured_vt"]["rmse"] == pytest.approx(np.sqrt(2) * sigma, rel=0.05)
+    assert f["predictor_vs_clean"]["rmse"] == pytest.approx(0.0, abs=1e-6)
