@@ -37,7 +37,7 @@ from export.cli_train import _finite
 from export.dataset import BLIND_KIND, EpisodeSet, NormStats, Windows, make_windows
 from export.models import Predictor, PredictorConfig
 from export.train import (FossenLinear, TrainConfig, _fit, _learned_channels, _t, constant_velocity,
-                          end_position_error, load_checkpoint, predicted_velocity, predictor_report, rmse)
+                          end_position_error, eq4_pulses, load_checkpoint, predicted_velocity, predictor_report, rmse)
 
 OUT = Path("runs/loss_study")
 DATA = Path("data/aquawam-v1b")
@@ -336,6 +336,8 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
     out["peak|a|<=0.12"] = _stats(peak <= 0.12, *st)
     out["peak|a| 0.12-0.4"] = _stats((peak > 0.12) & (peak <= 0.4), *st)
     out["peak|a|>0.4"] = _stats(peak > 0.4, *st)
+    # a pulse of Eq. 4, then a coast; its end-position error on every such window, as the report has it
+    out["eq4 pulses"] = _stats(eq4_pulses(hw), *st[:-1], np.ones(len(hw), bool))
     # turning in a current: the yaw over the horizon (integrated from the measured rates) by current
     dpsi = np.abs(hw.future[:, :, _YAW_RATE].sum(axis=1) * L.DT_S)
     for tlo, thi in ((0, 0.02), (0.02, 0.1), (0.1, 0.3), (0.3, 99)):

@@ -17,6 +17,12 @@ def _cm(x) -> str:
     return "–" if x is None else f"{100 * x:.2f}"
 
 
+def _eq4(p: dict) -> str:
+    """The Eq. 4 pulse windows' median and count; "–" for a report from before they were measured."""
+    e = p.get("eq4_pulse_end_position_error_m")
+    return "–" if not e or e.get("median") is None else f"{_cm(e['median'])} ({e['n']})"
+
+
 def predictor_rows(report: dict, label: str = "") -> list[str]:
     rows = []
     for key in sorted(k for k in report if k.startswith("predictor_")):
@@ -26,14 +32,15 @@ def predictor_rows(report: dict, label: str = "") -> list[str]:
                     + " | ".join(_cm(a[b]["velocity_rmse_2s_m_s"]) for b in BASELINES)
                     + f" | {p['ratio_to_best_baseline']:.2f} (≤ 0.5: {'met' if p['target_ratio_le_0_5_met'] else 'not met'})"
                     f" | {_cm(p['small_commands']['predictor']['velocity_rmse_2s_m_s'])}"
-                    f" | {_cm(p['pulse_end_position_error_m']['median'])} |")
+                    f" | {_cm(p['pulse_end_position_error_m']['median'])} | {_eq4(p)} |")
     return rows
 
 
 def tables(report: dict, ablations: dict | None = None) -> str:
     head = ("| network | params | 2-s velocity RMSE, cm/s | constant velocity | nominal alone | Fossen LS | ratio to best "
-            "| small commands (\\|a\\| ≤ 0.12), cm/s | pulse end-position error, median cm (grasp scale, ≤ 1) |\n"
-            "|---|---|---|---|---|---|---|---|---|")
+            "| small commands (\\|a\\| ≤ 0.12), cm/s | pulse end-position error, median cm (grasp scale, ≤ 1) "
+            "| the same on Eq. 4 pulse windows (n) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|")
     out = [head, *predictor_rows(report)]
     if ablations:
         for name, v in ablations["variants"].items():

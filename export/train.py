@@ -345,6 +345,30 @@ def _subset(w: Windows, low: float, high: float) -> np.ndarray:
     return (peak > low) & (peak <= high)
 
 
+#: Eq. 4's pulses: translational body commands of these magnitudes, held for 1 … K − 1 steps.
+PULSE_MAGNITUDES = (0.12, 0.40)
+
+
+def eq4_pulses(w: Windows, magnitudes: tuple[float, float] = PULSE_MAGNITUDES, tol: float = 1e-5) -> np.ndarray:
+    """[N] bool: the windows whose commands are a thrust pulse of Eq. 4. The thrusters hold one
+    translational body command (no roll, pitch or yaw part) of magnitude within ``magnitudes`` for
+    the first 1 … K − 1 steps, then coast, every thruster at zero, to the end of the horizon. The
+    body command is read back through the mixer's matrix, which these magnitudes leave unscaled."""
+    from aquawam_edge.mixer import MIX_MATRIX
+
+    th = w.actions[:, :, L.THRUSTERS].astype(np.float64)
+    body = th[:, 0] @ np.linalg.pinv(MIX_MATRIX).T
+    m = np.linalg.norm(body[:, :3], axis=1)
+    shaped = (np.abs(body[:, 3:]).max(axis=1) < tol) & (m >= magnitudes[0] - tol) & (m <= magnitudes[1] + tol)
+    shaped &= np.abs(th[:, 0] - body @ MIX_MATRIX.T).max(axis=1) < tol  # a body command, exactly
+    coast = np.abs(th).max(axis=2) < tol  # [N, H]
+    held = np.cumprod(np.abs(th - th[:, :1]).max(axis=2) < tol, axis=1).astype(bool)  # still the first command
+    out = np.zeros(len(w), bool)
+    for tau in range(1, L.K):
+        out |= held[:, tau - 1] & coast[:, tau:].all(axis=1)
+    return out & shaped
+
+
 def predictor_report(model: Predictor, held: Windows, train: Windows) -> dict:
     """2-s velocity RMSE of the predictor and the three baselines on the same held-out windows,
     on all windows, on small (dead-band, |a| ≤ 0.12) and on grasp-scale (|a| ≤ 0.4) commands."""
@@ -367,6 +391,15 @@ def predictor_report(model: Predictor, held: Windows, train: Windows) -> dict:
     out["target_ratio_le_0_5_met"] = bool(ratio <= 0.5)
     out["pulse_end_position_error_m"] = {"median": float(np.median(epe)) if len(epe) else None, "n": int(g.sum()),
                                          "target_median_le_0_01_met": bool(len(epe) and np.median(epe) <= 0.01)}
+    # The same error on the windows that are Eq. 4's pulses themselves (a pulse, then a coast): mostly
+    # play's pulse regime (export.play.BodyOU). A diagonal pulse of 0.4 drives a thruster beyond 0.4,
+    # so a few of them are not grasp-scale windows.
+    p = eq4_pulses(held)
+    med = {name: float(np.median(end_position_error(preds[name][p], true[p]))) if p.any() else None
+           for name in ("predictor", "nominal_only")}
+    out["eq4_pulse_end_position_error_m"] = {"n": int(p.sum()), "median": med["predictor"],
+                                             "nominal_only_median": med["nominal_only"],
+                                             "target_median_le_0_01_met": bool(p.any() and med["predictor"] <= 0.01)}
     return out
 
 

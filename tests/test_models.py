@@ -237,12 +237,46 @@ def test_auc_and_end_position_error():
     assert T.end_position_error(dv, np.zeros_like(dv))[0] == pytest.approx(0.02)
 
 
+def test_eq4_pulses_are_a_held_body_command_then_a_coast():
+    """Only windows whose thrusters hold one translational body command of 0.12–0.40 for 1 … K − 1
+    steps and then all coast are Eq. 4's pulses."""
+    from aquawam_edge.mixer import mix
+    from export.dataset import Windows
+
+    def window(body, steps, after=None):
+        a = np.tile(L.neutral_command(), (L.H, 1)).astype(np.float32)
+        a[:steps, L.THRUSTERS] = mix(np.asarray(body, float))
+        if after is not None:
+            a[steps:, L.THRUSTERS] = mix(np.asarray(after, float))
+        return a
+
+    cases = [  # (commands, is a pulse)
+        (window((0.25, 0, 0, 0, 0, 0), 1), True),
+        (window((0.0, -0.4, 0, 0, 0, 0), 4), True),
+        (window(np.array([0.1, 0.1, 0.1, 0, 0, 0]) / np.sqrt(0.03) * 0.12, 2), True),  # δ/‖δ‖ at 0.12
+        (window((0.25, 0, 0, 0, 0, 0), 5), False),  # 0.5 s: the last executed step must coast
+        (window((0.5, 0, 0, 0, 0, 0), 2), False),  # beyond the largest magnitude
+        (window((0.08, 0, 0, 0, 0, 0), 2), False),  # in the dead band
+        (window((0.25, 0, 0, 0, 0.1, 0), 2), False),  # a pitch part: not a translation
+        (window((0.25, 0, 0, 0, 0, 0), 2, after=(0.05, 0, 0, 0, 0, 0)), False),  # no coast after it
+        (window((0, 0, 0, 0, 0, 0), 3), False),  # a coast alone (the hold), no pulse
+    ]
+    acts = np.concatenate([c for c, _ in cases])
+    n, S = len(acts), L.VEHICLE.dim
+    states = np.zeros((n + L.H + 1, S), np.float32)
+    commands = np.zeros((n + L.H + 1, L.COMMAND_DIM), np.float32)
+    commands[:n] = acts
+    w = Windows(np.arange(len(cases)) * L.H, states, commands, 0, L.H)
+    assert T.eq4_pulses(w).tolist() == [p for _, p in cases]
+
+
 def test_train_all_report_names_every_baseline():
     cfg = _cfg(steps=10, held_out_fraction=0.34)
     models, rep = T.train_all(synthetic_episodes(3, 400, 35, seed=6), cfg)
     assert {"predictor_19", "predictor_35", "estimator", "outcome"} <= set(models)
     for S in (19, 35):
         assert {"predictor", "constant_velocity", "nominal_only", "fossen_linear"} <= set(rep[f"predictor_{S}"]["all"])
+        assert {"n", "median", "nominal_only_median"} <= set(rep[f"predictor_{S}"]["eq4_pulse_end_position_error_m"])
     assert {"10s", "30s", "60s"} <= set(rep["estimator"]["blind"]) and "auc" in rep["outcome"]
 
 
