@@ -349,7 +349,11 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
             v["share_of_pred_sq_err"] = v.pop("sq_err_sum") / float(tot)
 
     # the floors the DVL's noise sets, from the true velocity the episodes store (dvl_floors)
-    floors = dvl_floors(hw, np.concatenate(truth), pv, nv, grasp)
+    tv = np.concatenate(truth)
+    floors = dvl_floors(hw, tv, pv, nv, grasp)
+    # the same floors' end-position medians on Eq. 4's pulse windows alone
+    floors["eq4_pulses"] = {k: v["epe_med_grasp"] for k, v in dvl_floors(hw, tv, pv, nv, eq4_pulses(hw)).items()
+                            if isinstance(v, dict)}
     # error growth over the horizon
     horizon = {"rmse_at_k_pred": [rmse(pv[:, k], true[:, k]) for k in (0, 4, 9, 14, 19)],
                "rmse_at_k_nom": [rmse(nv[:, k], true[:, k]) for k in (0, 4, 9, 14, 19)]}
