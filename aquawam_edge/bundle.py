@@ -21,6 +21,8 @@ from aquawam_edge.validation import InputBounds
 #: 2: every graph's batch dynamic (the estimator's and the amortized head's were fixed at 1).
 FORMAT_VERSION = 2
 MANIFEST = "manifest.json"
+#: The element type of every graph input and output (onnxruntime's name for float32).
+IO_TYPE = "tensor(float)"
 MIN_OPSET = 17  #: oldest ai.onnx opset the export may use (issue 4)
 #: How far a candidate command may lie outside COMMAND_LOW/COMMAND_HIGH: as far as the planner's
 #: own input check lets a command be (float32 rounding).
@@ -231,6 +233,10 @@ def _check_session(f: BundleFile, data: bytes, opset: int) -> list[str]:
         expect = {k: [d if isinstance(d, int) else "dyn" for d in v] for k, v in want.items()}
         if found != expect:
             diffs.append(f"{f.name} graph {kind}: expected {expect}, found {found}")
+        # The runtime binds float32 buffers to every input and output, the fp16 variants' included.
+        other = {a.name: a.type for a in got if a.type != IO_TYPE}
+        if other:
+            diffs.append(f"{f.name} graph {kind}: expected {IO_TYPE} throughout, found {other}")
     return diffs
 
 
@@ -272,6 +278,29 @@ def _check_trust(manifest: dict) -> list[str]:
         if not (_number(v) and ok(v)):
             diffs.append(f"trust {key}: expected a finite number {want}, found {v!r}")
     return diffs
+
+
+def _check_velocity_scale(name: str, data: bytes, scale) -> list[str]:
+    """The manifest's ``velocity_std_m_s`` (the trust statistic's scale) must be the estimator's own,
+    which its graph's metadata carries under the file's hash: without it the trust would fall back to
+    1 m/s and misjudge every blind decision by more than ten times."""
+    try:
+        graph = json.loads(read_onnx_header(data)[1].get("velocity_std_m_s", "null"))
+    except ValueError as exc:  # unreadable headers are _check_onnx's to report; malformed JSON here
+        return [f"{name} metadata_props['velocity_std_m_s']: expected a JSON list, found an error: {exc}"]
+    if graph is None:
+        return []  # an estimator from before its scale was recorded: nothing to compare
+    if scale != graph:
+        return [f"velocity_std_m_s: expected the estimator's {graph} ({name}), found {scale!r}"]
+    return []
+
+
+def _unlisted(root: Path, listed: dict) -> list[str]:
+    """Files in the bundle folder that the manifest does not list: a bundle is every file it hashes,
+    and nothing else (a graph left beside it would be one that nothing verified). Folders are let be
+    (a TensorRT engine cache may live there: SessionConfig.trt_cache_root)."""
+    return [f"{p.name}: in the bundle folder, not in the manifest's files" for p in sorted(root.iterdir())
+            if p.is_file() and p.name != MANIFEST and p.name not in listed]
 
 
 def _number(v) -> bool:
@@ -331,7 +360,10 @@ def load_bundle(path: str | Path, *, open_sessions: bool = True, require=REQUIRE
             diffs += d
         else:  # every graph, whatever its file is called: the role, not the name, says what the runtime loads
             diffs += _check_onnx(f, data, open_sessions)
+            if f.role == "estimator":
+                diffs += _check_velocity_scale(f.name, data, manifest.get("velocity_std_m_s"))
         del data
+    diffs += _unlisted(root, listed)
     have = {(f.role, f.state_dim) for f in files.values() if f.dtype == "float32"}
     for role, dim in require:
         if (role, dim) not in have:

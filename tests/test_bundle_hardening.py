@@ -254,3 +254,50 @@ def test_trust_line_of_a_full_calibration_is_unchanged():
              "null_windows": 95, "change_windows": 544}
     assert trust_line(trust) == ("γ 0.9, κ 3.67, η 3.26, σ0 0.05; false alarms 0.495 (stated 0.5) on 95 null "
                                  "windows of 10 s, mean detection delay 2.0 s on 544 change windows")
+
+
+# --- 8: a bundle is its manifest's files, the trust scale is the estimator's, IO is float32 --------------
+
+def test_a_file_the_manifest_does_not_list_is_refused_and_a_folder_is_let_be(copy, capsys):
+    shutil.copy(copy / "predictor_19.onnx", copy / "predictor_19_old.onnx")
+    (copy / "trt-engines").mkdir()  # SessionConfig.trt_cache_root may point inside the bundle
+    assert "predictor_19_old.onnx: in the bundle folder, not in the manifest's files" in _refused(copy)
+    assert _check_bundle(copy) == 1 and "predictor_19_old.onnx" in capsys.readouterr().err
+    (copy / "predictor_19_old.onnx").unlink()
+    B.load_bundle(copy, open_sessions=False)
+
+
+@pytest.mark.parametrize("scale", ["drop", [0.5, 0.5, 0.5]])
+def test_the_trust_scale_must_be_the_estimators_own(copy, scale):
+    m = _manifest(copy)
+    graph = json.loads(B.read_onnx_header((copy / "estimator.onnx").read_bytes())[1]["velocity_std_m_s"])
+    assert m["velocity_std_m_s"] == graph
+    if scale == "drop":
+        del m["velocity_std_m_s"]
+    else:
+        m["velocity_std_m_s"] = scale
+    _write_manifest(copy, m)
+    found = None if scale == "drop" else scale
+    assert f"velocity_std_m_s: expected the estimator's {graph} (estimator.onnx), found {found!r}" in _refused(copy)
+
+
+def test_a_graph_with_float64_inputs_is_refused_at_load(copy):
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper
+
+    m = _manifest(copy)
+    entry = m["files"]["outcome.onnx"]
+    graph = helper.make_graph(
+        [helper.make_node("ReduceMean", ["state"], ["p_hold"], keepdims=0, axes=[1])], "outcome",
+        [helper.make_tensor_value_info("state", TensorProto.DOUBLE, ["B", L.FULL.dim])],
+        [helper.make_tensor_value_info("p_hold", TensorProto.DOUBLE, ["B"])])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    for k, v in B.contract_metadata("outcome", entry["state_dim"], entry["dtype"]).items():
+        model.metadata_props.append(onnx.StringStringEntryProto(key=k, value=v))
+    (copy / "outcome.onnx").write_bytes(model.SerializeToString())
+    entry["opset"] = 17
+    _write_manifest(copy, m)
+    _rehash(copy, "outcome.onnx")
+    msg = _refused(copy, open_sessions=True)
+    assert "outcome.onnx graph inputs: expected tensor(float) throughout, found {'state': 'tensor(double)'}" in msg
+    assert "outcome.onnx graph outputs: expected tensor(float) throughout, found {'p_hold': 'tensor(double)'}" in msg
