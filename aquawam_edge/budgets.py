@@ -11,7 +11,10 @@ are not. More than 20 % misses over the last 10 s → DEGRADED, visible as ``hea
 fraction falls back below the threshold.
 
 Use: ``d = planner.decide(obs)``; ``commands, fresh = publisher.publish(None if d.mode == "rejected"
-else d.plan, d.started_s, d.timings)``; ``publisher.monitor.health``.
+else d.plan, d.started_s, d.timings)``; ``publisher.monitor.health``. Over MAVLink the bridge applies
+the same rule itself (firmware_bridge.bridge): the runtime's sources hand it each plan's first K
+commands and its continuation ``Plan.then`` (plan[K:], none for a rejected plan), and a plan that
+comes later than the bridge's wait is dropped while the continuation of the last one goes on.
 """
 
 from __future__ import annotations

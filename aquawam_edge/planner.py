@@ -180,6 +180,7 @@ class Planner:
         self._lever = np.asarray(c.gripper_in_body_m, np.float64)
         self._dvl_plan = np.tile(self._neutral, (H, 1))  # the last plan made with the DVL
         self._dvl_age = H
+        self._steps_h = np.arange(H)
         self._v_dvl = np.zeros(3)
         self._was_blind = False
         self._object_ned: np.ndarray | None = None
@@ -248,9 +249,10 @@ class Planner:
             # Trust bound (§3.5): depart from the last DVL plan, continued in time, by at most β.
             # Not within reach: a pulse scaled by β would fall into the dead band, and the pulse set
             # already bounds the motion (≤ 0.4 for ≤ 0.4 s, then a coast).
-            ref = self._dvl_plan[np.minimum(self._dvl_age + np.arange(K), H - 1), THRUSTERS]
+            # The whole plan: its steps after K are what a late next decision's continuation sends.
+            ref = self._dvl_plan[np.minimum(self._dvl_age + self._steps_h, H - 1), THRUSTERS]
             beta = c.alpha_floor + (1.0 - c.alpha_floor) * alpha
-            plan[:K, THRUSTERS] = ref + beta * (plan[:K, THRUSTERS] - ref)
+            plan[:, THRUSTERS] = ref + beta * (plan[:, THRUSTERS] - ref)
         adjusted = "trust" if bounded else ""
         if max(abs(roll), abs(pitch)) > c.attitude_limit_rad:
             self.events["attitude_guard"] += 1

@@ -93,9 +93,11 @@ class _PlannerSource:
         """The monitor's DEGRADED state; the bridge reads it also when a plan came too late to be read."""
         return self.monitor.health is Health.DEGRADED
 
-    def _plan(self, d, commands: np.ndarray, started: float):
+    def _plan(self, d, commands: np.ndarray, started: float, then: np.ndarray | None = None):
         """``started``: time.perf_counter when the source was called; the deadline counts from there
-        (the decision and this source's own work before and after it)."""
+        (the decision and this source's own work before and after it). ``then``: the plan's steps
+        after ``commands`` (the decision's plan[K:]), which the bridge continues with if the next
+        plan is late (the missed-deadline rule, aquawam_edge.budgets); none for a rejected plan."""
         from firmware_bridge.bridge import Plan
 
         self.timings.append(d.timings)
@@ -103,8 +105,9 @@ class _PlannerSource:
         took_s = time.perf_counter() - started
         health = self.monitor.record(d.timings, missed=took_s > self.deadline_s)
         events = (f"aquawam: plan rejected ({d.reason})",) if d.mode == "rejected" else ()
-        return Plan(np.asarray(commands, np.float32), fresh=d.mode != "rejected",
-                    degraded=health is Health.DEGRADED, events=events)
+        rejected = d.mode == "rejected"
+        return Plan(np.asarray(commands, np.float32), fresh=not rejected, degraded=health is Health.DEGRADED,
+                    events=events, then=None if rejected or then is None else np.asarray(then, np.float32))
 
     def idle(self, pending=None) -> None:
         """After the plan is handed over (the bridge's decision worker): the next decision's
@@ -153,7 +156,7 @@ class RuntimeSource(_PlannerSource):
                           attitude_rad=np.array([roll, pitch, yaw]), goal_velocity_body_m_s=vg,
                           dvl_valid=bool(st.dvl_valid), goal_changed=changed, dt_s=dt)
         d = self.planner.decide(obs)
-        return self._plan(d, d.commands, started)
+        return self._plan(d, d.commands, started, then=d.plan[layout.K:])
 
 
 def quat_from_rpy(rpy_rad) -> np.ndarray:
@@ -248,7 +251,7 @@ class ProgramSource(_PlannerSource):
             hold[:, layout.JOINT_TARGETS] = last[layout.JOINT_TARGETS]
             return Plan(release(hold, step))
         d = self.feed.decide(step, obs)
-        return self._plan(d, release(d.commands, step), started)
+        return self._plan(d, release(d.commands, step), started, then=release(d.plan[layout.K:], step))
 
 
 def _planner(bundle: str | os.PathLike, v_max_m_s: float, shards: int | None = None) -> Planner:

@@ -11,7 +11,10 @@ which the K-tick cadence restarts. Timing contract:
 - each tick (``period_s``, 10 Hz) sends the next command of the current plan; a plan is taken
   only if it arrives within ``decision_wait_s`` of being asked for, otherwise it is dropped as
   stale (counted in ``late_plans``) and never published;
-- a plan's K commands are sent once each; when they run out before the next plan, neutral is
+- a plan's K commands are sent once each; when they run out before the next plan (late,
+  dropped, the source busy), the plan's continuation ``then`` goes on, if it has one (the
+  runtime's missed-deadline rule: the steps it imagined after those K, coast-safe, the gripper
+  target held, never refreshing the failsafe's clock); after that, or without one, neutral is
   sent (the last command is never held);
 - :class:`~firmware_bridge.failsafe.CompanionFailsafe` decides every tick: no fresh plan for 1 s
   → neutral; a further 1 s → nothing, so ArduSub's own pilot-input failsafe acts; non-neutral
@@ -128,12 +131,16 @@ class TickNote:
 class Plan:
     """One decision: ``commands`` (n ≤ K, 13), one per tick from the tick it is taken in.
     ``fresh`` False: a continuation of an older plan (the runtime's missed-deadline rule), which
-    does not reset the failsafe's 1 s clock; ``degraded``: the source's DEGRADED state."""
+    does not reset the failsafe's 1 s clock; ``degraded``: the source's DEGRADED state.
+    ``then`` (m, 13), optional: the steps after ``commands`` that the plan was made with (the
+    runtime's imagined horizon), sent only if no plan comes in time to replace this one, with the
+    gripper target of its last command and without refreshing the failsafe's clock."""
 
     commands: np.ndarray
     fresh: bool = True
     degraded: bool = False
     events: tuple[str, ...] = ()
+    then: np.ndarray | None = None
 
 
 class DecisionSource(Protocol):
@@ -288,6 +295,7 @@ class Bridge:
         self._last_cmd = self._neutral.copy()
         self._plan: Plan | None = None
         self._plan_commands = np.zeros((0, COMMAND_DIM), np.float32)
+        self._then = np.zeros((0, COMMAND_DIM), np.float32)  # the plan's continuation (Plan.then)
         self._plan_step = 0
         self._plan_id = 0
         self._exhausted = True
@@ -299,6 +307,7 @@ class Bridge:
         self._dvl_events_seen = 0
         self._degraded = False
         self.late_plans = 0  #: answers that missed decision_wait_s (dropped, never published)
+        self.continued = 0  #: ticks that offered a plan's continuation (Plan.then): its successor was not there
         self.busy_skips = 0  #: decision ticks where the source was still busy
         self.bad_plans = 0  #: plans refused: not a Plan, wrong shape, non-finite or out-of-range commands
         self.replans = 0  #: decisions asked out of schedule by the source's observe_tick
@@ -468,22 +477,27 @@ class Bridge:
             if isinstance(health, bool):
                 self._set_degraded(health)
             return
-        if plan is None:
+        if plan is None:  # no plan could be made (no attitude, a failing source): nothing to continue
+            self._then = self._then[:0]
             return
         try:
             c = np.asarray(plan.commands, dtype=np.float32)
             fresh, degraded, events = bool(plan.fresh), bool(plan.degraded), tuple(str(e) for e in plan.events)
+            then = np.zeros((0, COMMAND_DIM), np.float32) if plan.then is None else np.asarray(plan.then, np.float32)
         except (AttributeError, TypeError, ValueError):  # not a Plan, ragged or non-numeric commands
-            c = None
+            c = then = None
         n_max = self.config.steps_per_plan
         shaped = c is not None and c.ndim == 2 and c.shape[1] == COMMAND_DIM and 1 <= c.shape[0] <= n_max
-        if not (shaped and commands_ok(c)):  # §11 item 8: a bad step rejects the plan whole, not step by step
+        shaped = shaped and then.ndim == 2 and then.shape[1] == COMMAND_DIM
+        if not (shaped and commands_ok(c) and commands_ok(then)):  # §11 item 8: a bad step rejects the plan whole
             self._reject_plan()
             return
         if fresh or self._plan_id == 0:
             self._plan_id += 1
         self._plan, self._plan_step, self._exhausted = plan, 0, False
         self._plan_commands = c
+        self._then = then.copy()
+        self._then[:, JOINT_TARGETS.start] = c[-1, JOINT_TARGETS.start]  # a continuation never moves the gripper
         self._set_degraded(degraded)
         for e in events:
             self._text(e, mavlink2.MAV_SEVERITY_NOTICE)
@@ -502,16 +516,23 @@ class Bridge:
         if self._plan is not None:
             self.failsafe.reject(self._plan_id)
         self._plan = None
+        self._then = self._then[:0]
 
     def _offer_step(self) -> None:
         if self._plan is None or self._exhausted:
             return
-        if self._plan_step < len(self._plan_commands):
+        n = len(self._plan_commands)
+        if self._plan_step < n:
             self.failsafe.plan(self._plan_commands[self._plan_step], self._plan_id)
             self._plan_step += 1
+        elif self._plan_step < n + len(self._then):  # its successor is not there: the continuation
+            self.failsafe.plan(self._then[self._plan_step - n], self._plan_id)
+            self._plan_step += 1
+            self.continued += 1
         else:  # the plan ran out before the next one: neutral, never the last command again
             cmd = self._neutral.copy()
-            cmd[JOINT_TARGETS] = self._plan_commands[-1, JOINT_TARGETS]
+            last = self._then[-1] if len(self._then) and self._plan_step > n else self._plan_commands[-1]
+            cmd[JOINT_TARGETS] = last[JOINT_TARGETS]
             self.failsafe.plan(cmd, self._plan_id)
             self._exhausted = True
 

@@ -129,6 +129,19 @@ def test_no_attitude_no_plan():
     assert note.context is None and plan is None
 
 
+def test_a_plan_carries_the_decisions_later_steps_as_its_continuation():
+    """The bridge's missed-deadline rule needs them: Plan.then is the decision's plan[K:]."""
+    src = _source()
+    decided = []
+    decide = src.feed.decide
+    src.feed.decide = lambda step, obs: decided.append(decide(step, obs)) or decided[-1]
+    _, plan = _decide(src, _state(0.0))
+    d = decided[-1]
+    assert d.mode != "rejected" and plan.fresh
+    np.testing.assert_array_equal(plan.commands, d.plan[:layout.K])
+    np.testing.assert_array_equal(plan.then, d.plan[layout.K:])
+
+
 def test_the_release_opens_the_gripper_in_every_command():
     src = _source("transfer red shallow")
     deliver = replace(src.program.update(np.zeros(3), np.array([1.0, 0, 0, 0]), 0.0), kind="deliver", release=True)

@@ -168,6 +168,7 @@ def test_dvl_loss_goes_through_the_estimator_and_bounds_the_departure():
     for _ in range(6):
         w.execute(p.decide(w.observe((0.12, 0.0, 0.0))).commands)
     last_dvl = p._dvl_plan[K:2 * K].copy()  # what the last DVL plan had planned for now
+    ahead = p._dvl_plan[np.minimum(K + np.arange(H), H - 1)].copy()  # and for the whole horizon on
     obs = w.observe((0.0, 0.0, 0.0), dvl_valid=False)
     obs.state[FULL.velocity] = np.nan  # bottom lock lost
     obs.state[FULL.altitude] = np.nan
@@ -179,6 +180,8 @@ def test_dvl_loss_goes_through_the_estimator_and_bounds_the_departure():
     np.testing.assert_allclose(d.commands[:, THRUSTERS], free[:K, THRUSTERS])
     dev = np.abs(d.commands[:, THRUSTERS] - last_dvl[:, THRUSTERS]).max()
     assert dev <= beta * 2.0 + 1e-6
+    # the steps after K too: a late next decision's continuation (the bridge's Plan.then) sends them
+    assert np.abs(d.plan[:, THRUSTERS] - ahead[:, THRUSTERS]).max() <= beta * 2.0 + 1e-6
     d = p.decide(w.observe((0.0, 0.0, 0.0), dvl_valid=False, goal_changed=True))
     assert d.alpha == 1.0
 

@@ -1,8 +1,11 @@
-"""The bridge's loop against the lock-step SITL: plans run out to neutral, continuations do not
+"""The bridge's loop against the lock-step SITL: plans run out to neutral, a late plan is dropped
+while the last plan's own continuation (Plan.then) goes on, continuations do not
 refresh the failsafe, DEGRADED and events reach the vehicle as STATUSTEXT, bad sources and plans
 are counted, nothing moves unless armed, and a failsafe neutral leaves the gripper closed."""
 
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 
@@ -140,5 +143,45 @@ def test_a_source_answering_with_something_other_than_a_plan_is_a_bad_plan_not_a
     try:
         assert bridge.bad_plans >= 3 and log
         assert all(r.command is None or not np.any(r.command[THRUSTERS]) for r in log)
+    finally:
+        sitl.close(), bridge.close()
+
+
+def _with_continuation(i: int) -> Plan:
+    """Plan i: five commands at surge 0.30 + 0.01 i, then fifteen imagined steps at 0.20 + 0.001 k
+    that would close the gripper (a continuation must not)."""
+    then = np.stack([_command(0.2 + 0.001 * k, GRIPPER_CLOSED_M) for k in range(15)])
+    return Plan(np.stack([_command(0.30 + 0.01 * i)] * 5), then=then)
+
+
+def test_a_late_plan_is_dropped_and_the_last_plans_continuation_goes_on():
+    import time
+
+    def script(i):
+        if i == 1:
+            time.sleep(0.3)  # far past the bridge's decision_wait_s: this plan is late
+        return _with_continuation(i)
+
+    sitl, bridge, _ = _run(Scripted(script), 1.5)
+    try:
+        sent = [r.command for r in bridge.log if r.action is Action.SEND]  # from the first tick
+        surges = [round(float(c[2]), 4) for c in sent]  # M3 follows +surge
+        assert bridge.late_plans >= 1 and bridge.continued >= 1
+        assert surges[:5] == [0.3] * 5 and 0.31 not in surges  # the late plan is never published
+        cont = list(itertools.takewhile(lambda v: 0.2 <= v < 0.215, surges[5:]))  # until a fresh plan, if any
+        assert cont and cont == [round(0.2 + 0.001 * k, 4) for k in range(len(cont))]  # plan 0's, in order
+        assert len(cont) <= 5  # 1 s after the last fresh plan the failsafe ends it (DESIGN §11.1)
+        assert all(c[JOINT_TARGETS.start] == 0.0 for c in sent)  # the gripper target is held open
+    finally:
+        sitl.close(), bridge.close()
+
+
+def test_no_answer_ends_the_continuation_and_the_thrusters_go_neutral():
+    sitl, bridge, _ = _run(Scripted(lambda i: _with_continuation(i) if i == 0 else None), 1.5)
+    try:
+        assert bridge.continued == 0
+        sent = [r for r in bridge.log if r.action is Action.SEND]
+        assert [round(float(r.command[2]), 4) for r in sent[:5]] == [0.3] * 5
+        assert all(not np.any(r.command[THRUSTERS]) for r in sent[5:])
     finally:
         sitl.close(), bridge.close()
