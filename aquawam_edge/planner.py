@@ -185,6 +185,7 @@ class Planner:
         self._was_blind = False
         self._object_ned: np.ndarray | None = None
         self._p_last, self._close_last = float("nan"), False
+        self._bad_output = ""
         self._imagined: tuple | None = None  # (predictor, the history it imagined with): prepare()'s
 
     # -- the decision ------------------------------------------------------------------------
@@ -194,6 +195,7 @@ class Planner:
         t0 = time.perf_counter()
         self.events["decisions"] += 1
         self._imagined = None
+        self._bad_output = ""  # a network output that rejects this decision, when not the predictor's
         if self._trim_next is not None:  # the last pulse decision's trim search, if prepare() did not run it
             self._search_next_trim()
         c = self.config
@@ -239,8 +241,8 @@ class Planner:
             self._trim_ready = False
             timing = self._cruise_decision(command, vg, level, holding and known, yaw_err)
         if timing is None:
-            return self._reject("rejected_output", "the predictor returned non-finite or out-of-range states",
-                                t0, started, t_est, blind)
+            reason = self._bad_output or "the predictor returned non-finite or out-of-range states"
+            return self._reject("rejected_output", reason, t0, started, t_est, blind)
         r1, r2, sc = timing
         plan = self._plan
         braking = slow and not in_reach and float(np.linalg.norm(state[FULL.velocity])) > c.blind_speed_max_m_s
@@ -446,7 +448,8 @@ class Planner:
             track_static_object(st[fo.object_pos], st[fo.object_rot], st[fo.velocity], st[fo.angular_rate],
                                 f[:, :, fo.velocity], f[:, :, fo.angular_rate], self._lever, self._r_bg,
                                 None, f[:, :, fo.object_rot])
-        self._gripper(command, level, yaw_cmd, yaw_err)
+        if not self._gripper(command, level, yaw_cmd, yaw_err):
+            return None
         if c.pulse.n_trims:
             self._trim_ready = False
             self._trim_next = (command[JOINT_TARGETS].copy(), level.copy(), yaw_cmd, tilt_rad)
@@ -498,36 +501,39 @@ class Planner:
         return True
 
     def _gripper(self, command: np.ndarray, level: np.ndarray, yaw_cmd: float = 0.0,
-                 yaw_err: float | None = None) -> None:
+                 yaw_err: float | None = None) -> bool:
         """Close when p(hold | ŝ*_{t+k}) ≥ 0.7 for an executed step k; a closed gripper stays closed.
 
         The outcome head is asked only when some executed step passes the cheap geometric checks
         (window, rest, alignment): most pulse decisions are still closing in and need no network
-        call. It is then asked on all K steps, so its numbers do not depend on which passed."""
+        call. It is then asked on all K steps, so its numbers do not depend on which passed.
+        False when it answered with something other than K probabilities in [0, 1] (a bad network
+        output: the decision is rejected, as for the predictor's)."""
         g = JOINT_TARGETS.start
         self._p_last, self._close_last = float("nan"), False
         if command[g] >= 0.5 * GRIPPER_CLOSED_M:
             self._plan[:, g] = GRIPPER_CLOSED_M
-            return
+            return True
         if self.outcome is None:
-            return
+            return True
         # App. B: AquaWAM and the hand-tuned law share one closure window; the outcome head decides
         # within it (object offset in the gripper frame, aligned with the heading frame at the ready pose).
         wx, wy, wd = self.config.close_window_m
         m = self.config.close_margin
         now = self._state[FULL.object_pos].astype(np.float64)
         if not (abs(now[0]) < wx and abs(now[1]) < wy and np.linalg.norm(now) < wd):
-            return
+            return True
         if yaw_err is not None and not abs(yaw_err) < self.config.close_yaw_rad:
-            return
+            return True
         off = self._future[:K, FULL.object_pos].astype(np.float64)
         inside = (np.abs(off[:, 0]) < m * wx) & (np.abs(off[:, 1]) < m * wy) & (np.linalg.norm(off, axis=1) < wd)
         rest = np.linalg.norm(self._future[:K, FULL.velocity], axis=1) < self.config.close_rest_m_s
         if not (inside & rest).any():
-            return
+            return True
         p = np.asarray(self.outcome.p_hold(self._future[:K]), np.float64)
-        if p.shape != (K,) or not np.isfinite(p).all():
-            return
+        if p.shape != (K,) or not (np.isfinite(p).all() and (p >= 0.0).all() and (p <= 1.0).all()):
+            self._bad_output = "the outcome head returned non-finite or out-of-range p(hold)"
+            return False
         self._p_last = float(p.max())
         hit = np.flatnonzero((p >= self.config.grasp_p) & inside & rest)
         if hit.size:
@@ -539,6 +545,7 @@ class Planner:
             self._plan[k + 1:, THRUSTERS] = after
             self._close_last = True
             self.events["grasp_closures"] += 1
+        return True
 
     # -- helpers ------------------------------------------------------------------------------
     def _hist_veh_from_full(self) -> np.ndarray:

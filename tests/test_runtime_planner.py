@@ -111,6 +111,21 @@ def test_the_outcome_head_is_asked_only_when_a_step_can_close():
     assert near.outcome.calls == 1 and d.p_hold == pytest.approx(0.9) and d.close_gripper
 
 
+@pytest.mark.parametrize("p_hold", [np.nan, np.inf, 1.5, -0.1, "short"])
+def test_a_bad_outcome_head_output_rejects_the_plan(p_hold):
+    """Like the predictor's: a non-finite or out-of-range p(hold), or not K of them, rejects the decision."""
+    class Bad:
+        def p_hold(self, states):
+            return np.full(len(states) - 1, 0.9, np.float32) if p_hold == "short" else np.full(len(states), p_hold)
+
+    near, w = _make(object_world((0.0, 0.0, 0.012)))
+    near.outcome = Bad()
+    d = near.decide(w.observe(object_visible=True))
+    _assert_neutral(d)
+    assert d.reason == "the outcome head returned non-finite or out-of-range p(hold)"
+    assert near.events["rejected_output"] == 1 and near.events["grasp_closures"] == 0
+
+
 def test_after_a_grasp_the_planner_cruises_and_forgets_the_object_on_request():
     p, w = _make(object_world((0.03, 0.0, 0.02)))
     assert p.decide(w.observe(object_visible=True)).mode == "pulse"
