@@ -351,8 +351,11 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"aquawam run: {exc}") from None
     finally:
         bridge.close()
-    report = {"latency": source.latency_ms(), "modes": source.modes, "token_runs": source.token_runs(),
-              "late_plans": bridge.late_plans, "replans": bridge.replans, "done": done()}
+    budgets = {k: ({s: None if isinstance(v, float) and math.isnan(v) else v for s, v in val.items()}
+                   if isinstance(val, dict) else val) for k, val in source.monitor.summary().items()}
+    report = {"latency": source.latency_ms(), "budgets": budgets, "modes": source.modes,
+              "token_runs": source.token_runs(), "late_plans": bridge.late_plans,
+              "continued_steps": bridge.continued, "replans": bridge.replans, "done": done()}
     if dvl is not None:
         report["dvl"] = {"reconnects": dvl.reconnects, "disconnects": dvl.disconnects,
                          "connect_failures": dvl.connect_failures}

@@ -98,7 +98,7 @@ def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, l
     report = {"task": task, "trial": trial, "success": verdict.success, "details": verdict.details,
               "sim_time_s": traj.duration_s, "wall_s": wall, "decision_latency": source.latency_ms(),
               "modes": source.modes, "token_runs": source.token_runs(), "late_plans": bridge.late_plans,
-              "busy_skips": bridge.busy_skips,
+              "busy_skips": bridge.busy_skips, "continued_steps": bridge.continued,
               "replans": bridge.replans, "sitl_overruns": overruns,
               "command_period_ms": {"p50": float(np.percentile(period, 50)), "p99": float(np.percentile(period, 99))},
               "dvl": {"reconnects": dvl.reconnects, "disconnects": dvl.disconnects},
@@ -131,8 +131,8 @@ def _print(name: str, r: dict) -> None:
     print(f"[demo]   verdict: {'SUCCESS' if r['success'] else 'FAILURE'} {r['details']}")
     print(f"[demo]   {r['sim_time_s']:.1f} s flown in {r['wall_s']:.1f} s wall; decisions {lat['decisions']}, "
           f"p50/p99/max {lat['p50_ms']:.1f}/{lat['p99_ms']:.1f}/{lat['max_ms']:.1f} ms; command period p50/p99 "
-          f"{r['command_period_ms']['p50']:.1f}/{r['command_period_ms']['p99']:.1f} ms; late plans {r['late_plans']}, "
-          f"replans {r['replans']}"
+          f"{r['command_period_ms']['p50']:.1f}/{r['command_period_ms']['p99']:.1f} ms; late plans {r['late_plans']} "
+          f"({r.get('continued_steps', 0)} steps of a plan's continuation offered instead), replans {r['replans']}"
           + (f"; tokens whole/from the prepared rows {r['token_runs']['whole']}/{r['token_runs']['rest']}"
              if r.get("token_runs") else "")
           + f"; prepare() between decisions p50/max {lat['prepare_p50_ms']:.1f}/{lat['prepare_max_ms']:.1f} ms, "
