@@ -263,7 +263,10 @@ class Planner:
         np.clip(plan, COMMAND_LOW, COMMAND_HIGH, out=plan)
         if not np.isfinite(plan).all():
             return self._reject("rejected_output", "non-finite command after selection", t0, started, t_est, blind)
-        if not blind or braking:  # a DVL decision, or a brake into the accurate range, is the new reference
+        # A DVL decision, a brake into the accurate range, or the first blind decision on a new goal
+        # (trusted whole: a known goal change makes trust immediate) is the new reference: bounding
+        # later blind decisions by a plan made for the old goal would steer them back toward it.
+        if not blind or braking or obs.goal_changed:
             self._dvl_plan[:] = plan
             self._dvl_age = 0
         s = S_FULL if in_reach or (holding and known) else S_VEH

@@ -111,6 +111,32 @@ def test_the_outcome_head_is_asked_only_when_a_step_can_close():
     assert near.outcome.calls == 1 and d.p_hold == pytest.approx(0.9) and d.close_gripper
 
 
+def test_blind_on_a_new_goal_the_trusted_decision_becomes_the_reference():
+    """A known goal change makes trust immediate; the decisions after it are bounded by that
+    decision's plan (made for the new goal), not by the last DVL plan (made for the old one)."""
+    p, w = _make()
+    for _ in range(6):
+        w.execute(p.decide(w.observe((0.12, 0.0, 0.0))).commands)
+    old = p._dvl_plan.copy()
+
+    def blind(goal, changed):
+        obs = w.observe(goal, dvl_valid=False, goal_changed=changed)
+        obs.state[FULL.velocity] = np.nan
+        obs.state[FULL.altitude] = np.nan
+        return p.decide(obs)
+
+    d = blind((0.0, 0.12, 0.0), True)  # the goal turns: sway instead of surge
+    assert d.blind and d.alpha == 1.0
+    np.testing.assert_array_equal(p._dvl_plan, d.plan)
+    assert not np.array_equal(p._dvl_plan, old) and p._dvl_age == 0
+    w.execute(d.commands)
+    ref = d.plan[np.minimum(K + np.arange(K), H - 1)]
+    d2 = blind((0.0, 0.12, 0.0), False)
+    assert d2.adjusted == "trust" and d2.alpha < 1.0
+    beta = p.config.alpha_floor + (1.0 - p.config.alpha_floor) * d2.alpha
+    assert np.abs(d2.commands[:, THRUSTERS] - ref[:, THRUSTERS]).max() <= beta * 2.0 + 1e-6
+
+
 @pytest.mark.parametrize("p_hold", [np.nan, np.inf, 1.5, -0.1, "short"])
 def test_a_bad_outcome_head_output_rejects_the_plan(p_hold):
     """Like the predictor's: a non-finite or out-of-range p(hold), or not K of them, rejects the decision."""
