@@ -185,3 +185,17 @@ def test_no_answer_ends_the_continuation_and_the_thrusters_go_neutral():
         assert all(not np.any(r.command[THRUSTERS]) for r in sent[5:])
     finally:
         sitl.close(), bridge.close()
+
+
+def test_a_plan_whose_continuation_has_a_bad_step_is_rejected_whole():
+    def script(i):
+        then = np.stack([_command(0.2)] * 15)
+        then[7, THRUSTERS.start] = np.inf
+        return Plan(np.stack([_command(0.3)] * 5), then=then)
+
+    sitl, bridge, _ = _run(Scripted(script), 1.0)
+    try:
+        assert bridge.bad_plans >= 1 and bridge.continued == 0
+        assert all(r.command is None or not np.any(r.command[THRUSTERS]) for r in bridge.log)
+    finally:
+        sitl.close(), bridge.close()
