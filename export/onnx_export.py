@@ -165,7 +165,7 @@ def export_predictor(model: Predictor, path: Path, *, fp16: bool = False, record
             {"actions": {0: "B"}, "states": {0: "B"}}, meta, opset)
     cases = [(args[0].numpy(), args[1].numpy(), random_actions(17, rng))]
     if recorded is not None and len(recorded):
-        recorded = recorded.take(slice(0, 32))
+        recorded = _spread(recorded, 32, rng)
         for i in range(min(4, len(recorded))):
             cases.append((recorded.state[i : i + 1], recorded.history[i : i + 1], recorded.actions[: min(32, len(recorded))]))
     # fp16 is compared in units of each channel's offset spread (the networks' own output units).
@@ -178,6 +178,12 @@ def export_predictor(model: Predictor, path: Path, *, fp16: bool = False, record
         err = float(np.max(np.abs(got - want) / scale))
         worst = max(worst, _check(path.name, err, FP16_TOL if fp16 else PARITY_TOL))
     return worst
+
+
+def _spread(recorded: Windows, n: int, rng: np.random.Generator) -> Windows:
+    """n of the recorded windows drawn over the whole collection (in order), not its first episodes
+    alone: the parity check then meets every kind of episode, not the ones whose names sort first."""
+    return recorded.take(np.sort(rng.choice(len(recorded), min(n, len(recorded)), replace=False)))
 
 
 def export_estimator(model: VelocityEstimator, path: Path, *, recorded: Windows | None = None,
@@ -193,7 +199,7 @@ def export_estimator(model: VelocityEstimator, path: Path, *, recorded: Windows 
     blind[..., L.StateLayout.velocity] = np.nan  # the DVL is gone: the graph must not care
     cases = [hist[:1], hist, blind]
     if recorded is not None and len(recorded):  # vehicle block + commands, from either scale
-        h = recorded.take(slice(0, 8)).history
+        h = _spread(recorded, 8, rng).history
         cases.append(np.concatenate([h[..., : L.VEHICLE.dim], h[..., -L.COMMAND_DIM :]], axis=2))
     return max(_check(path.name, max_abs_error(path, model, {"history": h}), PARITY_TOL) for h in cases)
 
@@ -216,7 +222,7 @@ def export_outcome(model: OutcomeHead, path: Path, *, recorded: Windows | None =
             {"state": {0: "B"}, "p_hold": {0: "B"}}, B.contract_metadata("outcome", L.FULL.dim, "float32"), opset)
     cases = [_random_state(model, 9, rng)]
     if recorded is not None and len(recorded) and recorded.state.shape[1] == L.FULL.dim:
-        cases.append(recorded.take(slice(0, 64)).state)
+        cases.append(_spread(recorded, 64, rng).state)
     return max(_check(path.name, max_abs_error(path, model, {"state": s}), PARITY_TOL) for s in cases)
 
 
