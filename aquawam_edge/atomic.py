@@ -7,6 +7,7 @@ that skip dot-files never take it for data, and a killed writer's leftovers matc
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -33,3 +34,14 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO], object], binary:
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write(path, lambda f: f.write(text), binary=False)
+
+
+def json_finite(obj):
+    """``obj`` for strict JSON: NaN and inf become null, through dicts, lists and tuples."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_finite(v) for v in obj]
+    return obj

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from aquawam_edge import layout
+from aquawam_edge.atomic import json_finite
 from aquawam_edge.budgets import Health, LatencyMonitor
 from aquawam_edge.cli_args import count, host_port, positive_float, positive_int, seconds
 from aquawam_edge.errors import AquawamError
@@ -351,10 +352,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"aquawam run: {exc}") from None
     finally:
         bridge.close()
-    budgets = {k: ({s: None if isinstance(v, float) and math.isnan(v) else v for s, v in val.items()}
-                   if isinstance(val, dict) else val) for k, val in source.monitor.summary().items()}
-    report = {"latency": source.latency_ms(), "budgets": budgets, "modes": source.modes,
-              "token_runs": source.token_runs(), "late_plans": bridge.late_plans,
+    report = {"latency": source.latency_ms(), "budgets": json_finite(source.monitor.summary()),
+              "modes": source.modes, "token_runs": source.token_runs(), "late_plans": bridge.late_plans,
               "continued_steps": bridge.continued, "replans": bridge.replans, "done": done()}
     if dvl is not None:
         report["dvl"] = {"reconnects": dvl.reconnects, "disconnects": dvl.disconnects,

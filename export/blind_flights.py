@@ -18,8 +18,7 @@ import json
 import sys
 from pathlib import Path
 
-from aquawam_edge.atomic import atomic_write_text
-from export.cli_train import _finite
+from aquawam_edge.atomic import atomic_write_text, json_finite
 from export.dataset import BLIND_KIND, EpisodeSet
 from export.train import estimator_report, held_out, load_checkpoint
 
@@ -57,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{str(ck):40s} {k:>6s} {v['n_windows']:7d} {100 * v['estimator_rmse_m_s']:14.2f} "
                       f"{100 * v['imu_integration_rmse_m_s']:9.1f} {v['ratio']:7.4f}")
     if a.json:
-        atomic_write_text(a.json, json.dumps(_finite(out), indent=1))
+        atomic_write_text(a.json, json.dumps(json_finite(out), indent=1))
     return 0
 
 

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 import torch
 
 from aquawam_edge import layout as L
-from aquawam_edge.atomic import atomic_write_text
+from aquawam_edge.atomic import atomic_write_text, json_finite
 from aquawam_edge.cli_args import count, fraction, positive_float, positive_int
 from aquawam_edge.errors import AquawamError
 from export.dataset import EpisodeSet
@@ -57,17 +56,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true")
 
 
-def _finite(obj):
-    """JSON without NaN: NaN/inf become null."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj
-
-
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     try:
@@ -94,11 +82,11 @@ def run(args: argparse.Namespace) -> int:
     ckpt = args.out / "checkpoint.pt"
     try:
         args.out.mkdir(parents=True, exist_ok=True)
-        save_checkpoint(ckpt, models, es.fingerprint, {"report": _finite(report)})
+        save_checkpoint(ckpt, models, es.fingerprint, {"report": json_finite(report)})
         print(f"wrote {ckpt} ({', '.join(models)})")
         if args.report:
             args.report.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(args.report, json.dumps(_finite(report), indent=1))
+            atomic_write_text(args.report, json.dumps(json_finite(report), indent=1))
             print(f"wrote {args.report}")
     except OSError as exc:  # a full disk, a folder that cannot be written: the old files are kept whole
         raise SystemExit(f"aquawam train: {exc}") from None

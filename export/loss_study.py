@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from aquawam_edge import layout as L
-from export.cli_train import _finite
+from aquawam_edge.atomic import json_finite
 from export.dataset import BLIND_KIND, EpisodeSet, NormStats, Windows, make_windows
 from export.models import Predictor, PredictorConfig
 from export.train import (FossenLinear, TrainConfig, _fit, _learned_channels, _t, constant_velocity,
@@ -212,8 +212,8 @@ def cmd_train(name: str, steps: int, reference: Path | None = None) -> None:
            "report": r}
     if reference is not None:
         res["reference_same_rows"] = _reference_report(reference, held_w, tr_w)
-    (OUT / f"{name}.json").write_text(json.dumps(_finite(res), indent=1))
-    print(json.dumps({k: v for k, v in _finite(res).items() if k != "report"}, indent=1))
+    (OUT / f"{name}.json").write_text(json.dumps(json_finite(res), indent=1))
+    print(json.dumps({k: v for k, v in json_finite(res).items() if k != "report"}, indent=1))
 
 
 def _build(name: str) -> Predictor:
@@ -370,11 +370,11 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
                                       for what, f, x in (("median_abs_hat", np.median, c_hat),
                                                          ("mean_abs_true", np.mean, cur))}}
         print(json.dumps(res["current_estimate"], indent=1))
-    (OUT / f"{name}_breakdown.json").write_text(json.dumps(_finite(res), indent=1))
+    (OUT / f"{name}_breakdown.json").write_text(json.dumps(json_finite(res), indent=1))
     for k, v in out.items():
         print(f"{k:22s} " + " ".join(f"{kk}={vv:.4g}" if isinstance(vv, float) else f"{kk}={vv}"
                                      for kk, vv in v.items()))
-    print(json.dumps(_finite({"floors": floors, "horizon": horizon}), indent=1))
+    print(json.dumps(json_finite({"floors": floors, "horizon": horizon}), indent=1))
 
 
 def cmd_fit(name: str, n: int = 20000) -> None:
