@@ -353,11 +353,11 @@ def eq4_pulses(w: Windows, magnitudes: tuple[float, float] = PULSE_MAGNITUDES, t
     """[N] bool: the windows whose commands are a thrust pulse of Eq. 4. The thrusters hold one
     translational body command (no roll, pitch or yaw part) of magnitude within ``magnitudes`` for
     the first 1 … K − 1 steps, then coast, every thruster at zero, to the end of the horizon. The
-    body command is read back through the mixer's matrix, which these magnitudes leave unscaled."""
-    from aquawam_edge.mixer import MIX_MATRIX
+    body command is read back through the mixer (unmix), which these magnitudes leave unscaled."""
+    from aquawam_edge.mixer import MIX_MATRIX, unmix
 
     th = w.actions[:, :, L.THRUSTERS].astype(np.float64)
-    body = th[:, 0] @ np.linalg.pinv(MIX_MATRIX).T
+    body = unmix(th[:, 0])
     m = np.linalg.norm(body[:, :3], axis=1)
     shaped = (np.abs(body[:, 3:]).max(axis=1) < tol) & (m >= magnitudes[0] - tol) & (m <= magnitudes[1] + tol)
     shaped &= np.abs(th[:, 0] - body @ MIX_MATRIX.T).max(axis=1) < tol  # a body command, exactly
