@@ -285,8 +285,12 @@ def _check_velocity_scale(name: str, data: bytes, scale) -> list[str]:
     which its graph's metadata carries under the file's hash: without it the trust would fall back to
     1 m/s and misjudge every blind decision by more than ten times."""
     try:
-        graph = json.loads(read_onnx_header(data)[1].get("velocity_std_m_s", "null"))
-    except ValueError as exc:  # unreadable headers are _check_onnx's to report; malformed JSON here
+        meta = read_onnx_header(data)[1]
+    except ValueError:
+        return []  # an unreadable graph: _check_onnx names it
+    try:
+        graph = json.loads(meta.get("velocity_std_m_s", "null"))
+    except ValueError as exc:
         return [f"{name} metadata_props['velocity_std_m_s']: expected a JSON list, found an error: {exc}"]
     if graph is None:
         return []  # an estimator from before its scale was recorded: nothing to compare
