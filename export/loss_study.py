@@ -15,7 +15,9 @@ reading is the velocity of the DVL's mount point, v + ω × r, not the centre of
 ``--checkpoint`` it breaks down a training checkpoint's predictor instead. It also splits the error by the yaw
 turned over the horizon and the current (a current fixed in the world turns in the body frame).
 E9 adds that turning as kinematics (``CurrentKinematics``); its breakdown says how well the token
-knows the current (|ĉ_b| against the episode's |c|). ``fit`` compares 20,000 training
+knows the current (|ĉ_b| against the episode's |c|). E12 is an oracle: its token is told the true
+body-frame current and thruster efficiencies (``OracleKinematics``; the collection's
+``truth_current_body_m_s``), so it bounds what any disturbance token can give. ``fit`` compares 20,000 training
 windows with 20,000 held-out ones. Defaults: data/aquawam-v1b (the shipped
 bundle's), runs/loss_study.
 Results of 2026-12-15: models/README.md.
@@ -55,6 +57,8 @@ VARIANTS["E9"] = (1.0, 0.0, 0.1)
 KINEMATIC_CURRENT = {"E9"}  # E9: the shipped recipe with CurrentKinematics' rotation term
 VARIANTS["E10"] = VARIANTS["E11"] = (1.0, 0.0, 0.1)
 HISTORY_STEPS = {"E10": 48, "E11": 96}  # E10, E11: the shipped recipe on a longer history (4.8, 9.6 s)
+VARIANTS["E12"] = (1.0, 0.0, 0.1)
+ORACLE = {"E12"}  # E12: told the true current and efficiencies (OracleKinematics): the token's upper bound
 _CURRENT_SCALE = 0.1  # ĉ_b's head outputs in units of 0.1 m/s: play's currents are 0–0.15 m/s
 _YAW_RATE = L.StateLayout.angular_rate.stop - 1
 
@@ -85,10 +89,14 @@ class CurrentKinematics(Predictor):
         cx_, cy_ = c[:, None, 0], c[:, None, 1]
         return torch.stack([cy * cx_ + sy * cy_, -sy * cx_ + cy * cy_], dim=-1)
 
+    def current_b(self, history: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+        """ĉ_b [B, 2] m/s that the rotation term turns: the head's estimate from d_t."""
+        return self.current_head(d) * _CURRENT_SCALE
+
     def imagine(self, state, history, actions, residual: bool = True):
         B, k = actions.shape[0], self.config.k
         d = self.encode(history).expand(B, -1)
-        c = self.current_head(d) * _CURRENT_SCALE
+        c = self.current_b(history, d)
         s, psi, out = state.expand(B, -1), torch.zeros(B), []
         for i in range(self.config.calls):
             chunk = self.step(s, actions[:, i * k : (i + 1) * k], d, residual)
@@ -100,6 +108,69 @@ class CurrentKinematics(Predictor):
             out.append(chunk)
             s = chunk[:, -1]
         return torch.cat(out, dim=1)
+
+
+#: E12's truth per row: the body-frame current / _CURRENT_SCALE (3) and each thruster's efficiency − 1 (8).
+ORACLE_DIM = 3 + 8
+
+
+class OracleWindows(Windows):
+    """Windows whose history rows carry ORACLE_DIM more columns, the truth at each row (``truth``
+    [rows, ORACLE_DIM], concatenated as the episodes' states are): what E12's token is told."""
+
+    def __init__(self, rows, states, commands, history, horizon, truth: np.ndarray) -> None:
+        super().__init__(rows, states, commands, history, horizon)
+        self._z = truth
+
+    def take(self, idx) -> "OracleWindows":
+        return OracleWindows(self.rows[idx], self._s, self._a, self.n_history, self.horizon, self._z)
+
+    @property
+    def history(self) -> np.ndarray:  # noqa: D102 — Windows.history plus the truth columns
+        r = self._span(-self.n_history, 0)
+        return np.concatenate([self._s[r], self._a[r], self._z[r]], axis=2)
+
+
+def oracle_truth(es: EpisodeSet, folder: Path) -> np.ndarray:
+    """[rows, ORACLE_DIM] float32 for ``es``'s episodes in order (as make_windows concatenates them),
+    from each episode file's ``truth_current_body_m_s`` and ``thruster_efficiency``."""
+    out = []
+    for e in es.episodes:
+        with np.load(folder / f"{e.name}.npz") as z:
+            if "truth_current_body_m_s" not in z:
+                raise SystemExit(f"{folder}/{e.name}.npz has no truth_current_body_m_s: E12 needs a collection "
+                                 "recorded since 2026-12-22 (aquawam collect)")
+            c = z["truth_current_body_m_s"].astype(np.float32) / _CURRENT_SCALE
+            eff = np.broadcast_to(z["thruster_efficiency"].astype(np.float32) - 1.0, (len(c), 8))
+        if len(c) != len(e.states):
+            raise ValueError(f"{e.name}: {len(c)} truth rows for {len(e.states)} states")
+        out.append(np.concatenate([c, eff], axis=1))
+    return np.concatenate(out)
+
+
+def oracle_windows(es: EpisodeSet, folder: Path, history: int = L.HISTORY) -> OracleWindows:
+    w = make_windows(es, history=history)
+    return OracleWindows(w.rows, w._s, w._a, history, w.horizon, oracle_truth(es, folder))
+
+
+class OracleKinematics(CurrentKinematics):
+    """E12, an upper bound on what the disturbance token can give: E9's network whose token is told
+    the truth (the body-frame current and every thruster's efficiency at t, the history's extra
+    columns of OracleWindows, through a linear map added to d_t) and whose rotation term turns the
+    true body-frame current instead of an estimate. The nominal network alone is not told: it stays
+    the baseline every other variant has."""
+
+    def __init__(self, config: PredictorConfig) -> None:
+        super().__init__(config)
+        self.oracle_head = torch.nn.Linear(ORACLE_DIM, config.token_dim)
+        torch.nn.init.zeros_(self.oracle_head.weight)
+        torch.nn.init.zeros_(self.oracle_head.bias)
+
+    def encode(self, history: torch.Tensor) -> torch.Tensor:
+        return super().encode(history[..., :-ORACLE_DIM]) + self.oracle_head(history[:, -1, -ORACLE_DIM:])
+
+    def current_b(self, history: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+        return (history[:, -1, -ORACLE_DIM:-ORACLE_DIM + 2] * _CURRENT_SCALE).expand(d.shape[0], -1)
 
 
 def end_position_scale(w: Windows) -> np.ndarray:
@@ -132,14 +203,25 @@ def make_loss(vel_weight: float, epos_weight: float, epos_scale: np.ndarray | No
     return loss
 
 
+def windows(name: str, es: EpisodeSet, history: int = L.HISTORY) -> Windows:
+    """The variant's windows of ``es`` (19 dims): with the truth columns for an oracle variant."""
+    es = es.at_scale(S)
+    return oracle_windows(es, DATA, history) if name in ORACLE else make_windows(es, history=history)
+
+
+def variant_class(name: str) -> type[Predictor]:
+    return OracleKinematics if name in ORACLE else CurrentKinematics if name in KINEMATIC_CURRENT else Predictor
+
+
 def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epos_weight: float, dropout: float,
-                  check=None, encoder_dropout: float = 0.1, kinematic: bool = False, history: int = L.HISTORY):
+                  check=None, encoder_dropout: float = 0.1, kinematic: bool = False, history: int = L.HISTORY,
+                  name: str = ""):
     """train_predictor with the variant's loss, dropout and history length (same seeds, warm-up and
-    nominal weight)."""
+    nominal weight); ``name`` in ORACLE: the oracle's network and windows."""
     torch.manual_seed(cfg.seed)
     es = train_es.at_scale(S)
-    w = make_windows(es, history=history)
-    cls = CurrentKinematics if kinematic else Predictor
+    w = windows(name, es, history)
+    cls = OracleKinematics if name in ORACLE else CurrentKinematics if kinematic else Predictor
     model = cls(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dropout,
                                 encoder_dropout=encoder_dropout))
     model.set_normalization(NormStats.from_episodes(es))
@@ -193,10 +275,10 @@ def cmd_train(name: str, steps: int, reference: Path | None = None) -> None:
     tcfg = dataclasses.replace(cfg, seed=TRAIN_SEED.get(name, cfg.seed), lr=LR.get(name, cfg.lr))
     t0 = time.time()
     model, losses, scale = train_variant(train, tcfg, vw, ew, dr, es.verify, ENC_DROPOUT.get(name, 0.1),
-                                         name in KINEMATIC_CURRENT, hist)
+                                         name in KINEMATIC_CURRENT, hist, name)
     secs = time.time() - t0
     torch.save(model.state_dict(), OUT / f"{name}.pt")
-    tr_w, held_w = make_windows(train.at_scale(S), history=hist), make_windows(held.at_scale(S), history=hist)
+    tr_w, held_w = windows(name, train, hist), windows(name, held, hist)
     r = predictor_report(model, held_w, tr_w)
     a = r["all"]
     res = {"name": name, "steps": steps, "history_steps": hist, "train_windows": len(tr_w),
@@ -220,7 +302,7 @@ def _build(name: str) -> Predictor:
     """The variant's network, untrained, as train_variant builds it (the shipped widths)."""
     _, _, dr = VARIANTS[name]
     cfg = TrainConfig(progress=False)
-    cls = CurrentKinematics if name in KINEMATIC_CURRENT else Predictor
+    cls = variant_class(name)
     return cls(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dr,
                                encoder_dropout=ENC_DROPOUT.get(name, 0.1)))
 
@@ -302,7 +384,8 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
     source.update(data=str(DATA), dataset_fingerprint=es.fingerprint)
     h19 = held.at_scale(S)
     hist = HISTORY_STEPS.get(name, L.HISTORY)
-    tr_w, hw = make_windows(train.at_scale(S), history=hist), make_windows(h19, history=hist)
+    oracle = name in ORACLE and checkpoint is None
+    tr_w, hw = windows(name if oracle else "", train, hist), windows(name if oracle else "", h19, hist)
     true = hw.future[:, :, _VEL]
     pv, nv = predicted_velocity(model, hw), predicted_velocity(model, hw, residual=False)
     fv, cv = FossenLinear().fit(tr_w).velocity(hw), constant_velocity(hw)
@@ -358,7 +441,7 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
     horizon = {"rmse_at_k_pred": [rmse(pv[:, k], true[:, k]) for k in (0, 4, 9, 14, 19)],
                "rmse_at_k_nom": [rmse(nv[:, k], true[:, k]) for k in (0, 4, 9, 14, 19)]}
     res = {"name": name, **source, "breakdown": out, "floors": floors, "horizon": horizon}
-    if isinstance(model, CurrentKinematics):  # how well d_t knows the current: |ĉ_b| against |c|
+    if isinstance(model, CurrentKinematics) and not isinstance(model, OracleKinematics):  # how well d_t knows the current: |ĉ_b| against |c|
         with torch.no_grad():
             c_hat = np.concatenate([np.linalg.norm(model.current_estimate(
                 torch.as_tensor(hw.take(slice(i, i + 2048)).history)).numpy(), axis=1)

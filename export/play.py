@@ -21,7 +21,7 @@ from sim.env import AquaEnv
 from sim.policies import ExpertPolicy, LawPolicy
 from sim.rollout import run_trial
 from sim.scenes import env_config_for, episode_for
-from sim.tasks.geometry import world_to_heading, yaw_from_quat
+from sim.tasks.geometry import quat_to_matrix, world_to_heading, yaw_from_quat
 from sim.tasks.judges import grasp_attempts
 from sim.tasks.registry import TASKS
 from sim.tasks.worlds import trial_spec
@@ -167,6 +167,14 @@ def _meta(spec, kind: str) -> dict:
             "thruster_efficiency": np.asarray(spec.thruster_efficiency, np.float32)}
 
 
+def current_body(quats_wxyz, currents_world_m_s) -> np.ndarray:
+    """The water's velocity in the body frame, R(q)ᵀ c per step [T, 3] float32: the truth the
+    disturbance token should learn (the loss study's oracle, export.loss_study E12). Recorded beside
+    the episode's arrays; no reader of the runtime's data needs it, and the digest leaves it out."""
+    return np.asarray([quat_to_matrix(q).T @ np.asarray(c, float) for q, c in zip(quats_wxyz, currents_world_m_s)],
+                      np.float32).reshape(-1, 3)
+
+
 def _from_rollout(ep, kind: str) -> dict:
     """A sim.rollout Episode as episode arrays, with each gripper closing and whether it held."""
     att = grasp_attempts(ep.trajectory)
@@ -174,6 +182,7 @@ def _from_rollout(ep, kind: str) -> dict:
     steps = [int(np.argmin(np.abs(t - a["t_s"]))) for a in att]
     return {**_meta(ep.spec, kind), "states": pad_full(ep.states), "commands": ep.commands.astype(np.float32),
             "truth_velocity_body_m_s": ep.truth_velocity_body_m_s.astype(np.float32),
+            "truth_current_body_m_s": current_body(ep.truth_quat_wxyz, ep.current_world_m_s),
             "closure_steps": np.asarray(steps, np.int64), "closure_held": np.asarray([a["held"] for a in att], bool),
             "closure_in_window": np.asarray([a["in_window"] for a in att], bool)}
 
@@ -195,17 +204,20 @@ def play_ou(rng: np.random.Generator, dist: Disturbance, trial: int, seconds: fl
     try:
         obs, info = env.reset(seed=int(rng.integers(2**31)), options={"episode": replace(episode_for(spec), dvl_dropouts=())})
         body, arm = BodyOU(rng), ArmPlay(rng)
-        states, commands, vel = [], [], []
+        states, commands, vel, quat, cur = [], [], [], [], []
         for _ in range(n):
             cmd = command_from_body(body(), arm())
             states.append(obs["state"])
             commands.append(cmd)
             vel.append(info["truth"].velocity_body_m_s)
+            quat.append(info["truth"].quat_wxyz)
+            cur.append(info["truth"].current_world_m_s)
             obs, _, _, _, info = env.step(cmd)
     finally:
         env.close()
     return {**_meta(spec, "play_ou"), "states": pad_full(np.asarray(states)), "commands": np.asarray(commands, np.float32),
             "truth_velocity_body_m_s": np.asarray(vel, np.float32),
+            "truth_current_body_m_s": current_body(quat, cur),
             "closure_steps": np.zeros(0, np.int64), "closure_held": np.zeros(0, bool)}
 
 

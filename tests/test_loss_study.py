@@ -1,4 +1,4 @@
-"""The loss study's E9 predictor: the current turns in the body frame against the predicted yaw."""
+"""The loss study: E9 turns the current in the body frame against the predicted yaw, E12 is told the truth, and the DVL floors."""
 
 from __future__ import annotations
 
@@ -118,3 +118,45 @@ def test_dvl_floors_count_only_the_noise():
     assert f["clean_future_vs_measured"]["rmse"] == pytest.approx(sigma, rel=0.05)
     assert f["oracle_from_measured_vt"]["rmse"] == pytest.approx(np.sqrt(2) * sigma, rel=0.05)
     assert f["predictor_vs_clean"]["rmse"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_the_oracle_reads_each_rows_truth_and_turns_the_true_current(tmp_path):
+    """E12: the history carries each row's truth (episode files' body-frame current and thruster
+    efficiencies, in make_windows' order); the rotation term turns that current, not an estimate."""
+    from export.dataset import make_windows, synthetic_episodes
+    from export.loss_study import ORACLE_DIM, OracleKinematics, oracle_windows
+
+    es = synthetic_episodes(n=2, steps=80, seed=2)
+    rng = np.random.default_rng(0)
+    truth = {}
+    for e in es.episodes:
+        c = rng.uniform(-0.1, 0.1, (len(e.states), 3)).astype(np.float32)
+        eff = rng.uniform(0.4, 1.0, 8).astype(np.float32)
+        np.savez(tmp_path / f"{e.name}.npz", truth_current_body_m_s=c, thruster_efficiency=eff)
+        truth[e.name] = (c, eff)
+    w, plain = oracle_windows(es, tmp_path), make_windows(es)
+    np.testing.assert_array_equal(w.rows, plain.rows)
+    b = w.take(slice(len(w) - 3, len(w)))  # the second episode's last windows
+    assert b.history.shape == (3, L.HISTORY, S + L.COMMAND_DIM + ORACLE_DIM)
+    np.testing.assert_array_equal(b.history[..., : S + L.COMMAND_DIM], plain.take(slice(len(w) - 3, len(w))).history)
+    c, eff = truth[es.episodes[1].name]
+    t = b.rows[-1] - len(es.episodes[0].states)  # the row in its episode
+    np.testing.assert_allclose(b.history[-1, -1, -ORACLE_DIM:], np.concatenate([c[t - 1] / 0.1, eff - 1.0]), rtol=1e-6)
+
+    m = OracleKinematics(PredictorConfig(state_dim=S, width=8, token_dim=4)).eval()
+    with torch.no_grad():
+        for mlp in (m.f_nom, m.f_res):
+            mlp[8].weight.zero_()
+            mlp[8].bias.zero_()
+        m.f_nom[8].bias.view(L.K, S)[:, YAW_RATE] = 0.3 / float(m.delta_std[YAW_RATE])
+        m.current_head.bias.fill_(5.0)  # the head's estimate is not what turns
+    hist = torch.zeros(1, L.HISTORY, S + L.COMMAND_DIM + ORACLE_DIM)
+    hist[0, -1, -ORACLE_DIM:-ORACLE_DIM + 2] = torch.tensor([1.0, 0.0])  # 0.1 m/s along body x
+    v = m.imagine(torch.zeros(1, S), hist, torch.zeros(2, L.H, L.COMMAND_DIM))[0, :, :2].detach().numpy()
+    want = _constant_turn(0.3, (0.1, 0.0)).imagine(torch.zeros(1, S), hist[..., :-ORACLE_DIM],
+                                                   torch.zeros(2, L.H, L.COMMAND_DIM))[0, :, :2].detach().numpy()
+    np.testing.assert_allclose(v, want, atol=1e-6)
+    assert v[-1, 1] < -0.01
+    with torch.no_grad():  # the nominal network alone is told nothing
+        nominal = m.imagine(torch.zeros(1, S), hist, torch.zeros(2, L.H, L.COMMAND_DIM), residual=False)
+    assert torch.allclose(nominal[..., :2], torch.zeros(2, L.H, 2), atol=1e-7)
