@@ -59,6 +59,11 @@ VARIANTS["E10"] = VARIANTS["E11"] = (1.0, 0.0, 0.1)
 HISTORY_STEPS = {"E10": 48, "E11": 96}  # E10, E11: the shipped recipe on a longer history (4.8, 9.6 s)
 VARIANTS["E12"] = (1.0, 0.0, 0.1)
 ORACLE = {"E12"}  # E12: told the true current and efficiencies (OracleKinematics): the token's upper bound
+VARIANTS["E13"] = VARIANTS["E14"] = (1.0, 0.0, 0.1)
+#: E13, E14: the token taught the truth in training only (AuxToken: a head on d_t regresses it); E14
+#: also turns the head's current with the yaw, as E9. The run-time inputs are the shipped ones.
+AUX = {"E13": False, "E14": True}
+AUX_WEIGHT = 1.0
 _CURRENT_SCALE = 0.1  # ĉ_b's head outputs in units of 0.1 m/s: play's currents are 0–0.15 m/s
 _YAW_RATE = L.StateLayout.angular_rate.stop - 1
 
@@ -173,6 +178,33 @@ class OracleKinematics(CurrentKinematics):
         return (history[:, -1, -ORACLE_DIM:-ORACLE_DIM + 2] * _CURRENT_SCALE).expand(d.shape[0], -1)
 
 
+class AuxToken(CurrentKinematics):
+    """E13/E14: the shipped network (E14: with E9's rotation term) whose token is taught, in training
+    only, what E12 is told: a linear head on d_t regresses the truth of OracleWindows' extra columns
+    (the body-frame current / 0.1 and the thruster efficiencies − 1), weighted AUX_WEIGHT beside the
+    prediction loss. The network reads only the history's own columns, so at run time it needs what
+    the shipped one does; the head is not part of the prediction unless ``kinematic`` (its current
+    then turns with the yaw, as E9's estimate)."""
+
+    def __init__(self, config: PredictorConfig, kinematic: bool = False) -> None:
+        super().__init__(config)
+        self.kinematic = kinematic
+        self.aux_head = torch.nn.Linear(config.token_dim, ORACLE_DIM)
+
+    def encode(self, history: torch.Tensor) -> torch.Tensor:
+        return super().encode(history[..., :-ORACLE_DIM])
+
+    def current_estimate(self, history: torch.Tensor) -> torch.Tensor:
+        return self.aux_head(self.encode(history))[:, :2] * _CURRENT_SCALE
+
+    def current_b(self, history: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+        c = self.aux_head(d)[:, :2] * _CURRENT_SCALE
+        return c if self.kinematic else torch.zeros_like(c)
+
+    def aux_loss(self, history: torch.Tensor) -> torch.Tensor:
+        return ((self.aux_head(self.encode(history)) - history[:, -1, -ORACLE_DIM:]) ** 2).mean()
+
+
 def end_position_scale(w: Windows) -> np.ndarray:
     """Per-axis std over the windows of Σ_k dt (v_{t+k} − v_t): the end-position error of the
     constant-velocity guess, so the term is in the same 'spread' units as the offset loss [3]."""
@@ -206,11 +238,13 @@ def make_loss(vel_weight: float, epos_weight: float, epos_scale: np.ndarray | No
 def windows(name: str, es: EpisodeSet, history: int = L.HISTORY) -> Windows:
     """The variant's windows of ``es`` (19 dims): with the truth columns for an oracle variant."""
     es = es.at_scale(S)
-    return oracle_windows(es, DATA, history) if name in ORACLE else make_windows(es, history=history)
+    return oracle_windows(es, DATA, history) if name in ORACLE or name in AUX else make_windows(es, history=history)
 
 
-def variant_class(name: str) -> type[Predictor]:
-    return OracleKinematics if name in ORACLE else CurrentKinematics if name in KINEMATIC_CURRENT else Predictor
+def variant_model(name: str, config: PredictorConfig) -> Predictor:
+    if name in AUX:
+        return AuxToken(config, AUX[name])
+    return (OracleKinematics if name in ORACLE else CurrentKinematics if name in KINEMATIC_CURRENT else Predictor)(config)
 
 
 def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epos_weight: float, dropout: float,
@@ -221,9 +255,10 @@ def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epo
     torch.manual_seed(cfg.seed)
     es = train_es.at_scale(S)
     w = windows(name, es, history)
-    cls = OracleKinematics if name in ORACLE else CurrentKinematics if kinematic else Predictor
-    model = cls(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dropout,
-                                encoder_dropout=encoder_dropout))
+    config = PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dropout,
+                             encoder_dropout=encoder_dropout)
+    model = variant_model(name, config) if name in ORACLE or name in AUX else \
+        (CurrentKinematics if kinematic else Predictor)(config)
     model.set_normalization(NormStats.from_episodes(es))
     scale = end_position_scale(w) if epos_weight else None
     ms = make_loss(vel_weight, epos_weight, scale)
@@ -231,9 +266,10 @@ def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epo
 
     def loss(idx, step):
         b = w.take(idx)
+        aux = AUX_WEIGHT * model.aux_loss(_t(b.history)) if name in AUX else 0.0
         if step < warm:
-            return ms(model, b, residual=False)
-        return ms(model, b) + cfg.nominal_weight * ms(model, b, residual=False)
+            return ms(model, b, residual=False) + aux
+        return ms(model, b) + cfg.nominal_weight * ms(model, b, residual=False) + aux
 
     losses = _fit(model, len(w), loss, cfg, cfg.steps, f"predictor {S}", check)
     return model, losses, scale
@@ -302,9 +338,8 @@ def _build(name: str) -> Predictor:
     """The variant's network, untrained, as train_variant builds it (the shipped widths)."""
     _, _, dr = VARIANTS[name]
     cfg = TrainConfig(progress=False)
-    cls = variant_class(name)
-    return cls(PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dr,
-                               encoder_dropout=ENC_DROPOUT.get(name, 0.1)))
+    return variant_model(name, PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dr,
+                                               encoder_dropout=ENC_DROPOUT.get(name, 0.1)))
 
 
 def _load(name: str) -> Predictor:
@@ -384,7 +419,7 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
     source.update(data=str(DATA), dataset_fingerprint=es.fingerprint)
     h19 = held.at_scale(S)
     hist = HISTORY_STEPS.get(name, L.HISTORY)
-    oracle = name in ORACLE and checkpoint is None
+    oracle = (name in ORACLE or name in AUX) and checkpoint is None
     tr_w, hw = windows(name if oracle else "", train, hist), windows(name if oracle else "", h19, hist)
     true = hw.future[:, :, _VEL]
     pv, nv = predicted_velocity(model, hw), predicted_velocity(model, hw, residual=False)

@@ -160,3 +160,27 @@ def test_the_oracle_reads_each_rows_truth_and_turns_the_true_current(tmp_path):
     with torch.no_grad():  # the nominal network alone is told nothing
         nominal = m.imagine(torch.zeros(1, S), hist, torch.zeros(2, L.H, L.COMMAND_DIM), residual=False)
     assert torch.allclose(nominal[..., :2], torch.zeros(2, L.H, 2), atol=1e-7)
+
+
+def test_the_taught_token_reads_only_the_history_and_regresses_the_truth():
+    """E13/E14: the network sees the history's own columns (the truth columns change nothing it
+    predicts); its auxiliary loss is the head's error against the last row's truth."""
+    from export.loss_study import ORACLE_DIM, AuxToken
+    from export.models import Predictor
+
+    torch.manual_seed(0)
+    cfg = PredictorConfig(state_dim=S, width=8, token_dim=4)
+    m, plain = AuxToken(cfg).eval(), Predictor(cfg).eval()
+    plain.load_state_dict({k: v for k, v in m.state_dict().items() if not k.startswith(("aux_head", "current_head"))})
+    hist = torch.randn(3, L.HISTORY, S + L.COMMAND_DIM + ORACLE_DIM)
+    args = (torch.randn(3, S), torch.randn(3, L.H, L.COMMAND_DIM))
+    with torch.no_grad():
+        a = m.imagine(args[0], hist, args[1])
+        hist2 = hist.clone()
+        hist2[..., -ORACLE_DIM:] = 7.0  # other truth: the same prediction
+        assert torch.equal(m.imagine(args[0], hist2, args[1]), a)
+        torch.testing.assert_close(a, plain.imagine(args[0], hist[..., :-ORACLE_DIM], args[1]))
+        m.aux_head.weight.zero_()
+        m.aux_head.bias.zero_()
+        want = (hist[:, -1, -ORACLE_DIM:] ** 2).mean()
+        torch.testing.assert_close(m.aux_loss(hist), want)
