@@ -10,7 +10,7 @@ import torch
 
 from aquawam_edge import layout as L
 from aquawam_edge.atomic import atomic_write_text, json_finite
-from aquawam_edge.cli_args import count, fraction, positive_float, positive_int
+from aquawam_edge.cli_args import count, fraction, nonnegative_float, positive_float, positive_int
 from aquawam_edge.errors import AquawamError
 from export.dataset import EpisodeSet
 from export.train import TrainConfig, save_checkpoint, train_all
@@ -53,6 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-play", action="store_true", help="ablation: train without the play episodes")
     parser.add_argument("--no-token", action="store_true", help="ablation: no disturbance token")
     parser.add_argument("--amortized", action="store_true", help="ablation: also train the amortized action head")
+    parser.add_argument("--teach-token", type=nonnegative_float, default=d.teach_token, metavar="WEIGHT",
+                        help="teach the disturbance token the simulator's recorded current and thruster efficiencies "
+                             "with this weight (training only; needs a collection since 2026-12-22; 0 = off, as shipped)")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -62,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, held_out_fraction=args.held_out,
                           seed=args.seed, no_play=args.no_play, use_token=not args.no_token, amortized=args.amortized,
                           width=args.width, token_dim=args.token_dim, estimator_steps=args.estimator_steps,
-                          outcome_steps=args.outcome_steps, progress=not args.no_progress)
+                          outcome_steps=args.outcome_steps, teach_token=args.teach_token,
+                          progress=not args.no_progress)
     except ValueError as exc:  # TrainConfig's own checks, for callers that build args by hand
         raise SystemExit(f"aquawam train: {exc}") from None
     # everything that can be wrong with the data is checked before the first step is trained
@@ -71,6 +75,10 @@ def run(args: argparse.Namespace) -> int:
         es.split(cfg.held_out_fraction, cfg.seed)
     except (OSError, ValueError) as exc:  # no folder or episodes, an unreadable episode, too few to split
         raise SystemExit(f"aquawam train: {args.data}: {exc}") from None
+    if cfg.teach_token and any(e.disturbance is None for e in es.episodes):
+        missing = [e.name for e in es.episodes if e.disturbance is None]
+        raise SystemExit(f"aquawam train: --teach-token: {len(missing)} episodes of {args.data} recorded no "
+                         f"disturbance (truth_current_body_m_s; collections since 2026-12-22), e.g. {missing[0]}")
     scales = tuple(args.scales)
     if max(scales) > es.state_dim:
         raise SystemExit(f"aquawam train: --scales {','.join(map(str, scales))}: the episodes of {args.data} "

@@ -26,6 +26,8 @@ PLAY_KINDS = ("play_ou", "play_scenes", "play_deploy")
 #: The runtime's own flights with the DVL withheld from it (export.play.blind): labelled blind flights.
 BLIND_KIND = "blind"
 KINDS = PLAY_KINDS + ("demo", BLIND_KIND, "synthetic")
+#: Episode.disturbance's width: the body-frame current (3) and the eight thruster efficiencies.
+DISTURBANCE_DIM = 3 + L.N_THRUSTERS
 
 
 class DatasetChangedError(AquawamError):
@@ -46,6 +48,12 @@ class Episode:
     closure_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     closure_held: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     withheld_from_step: int = -1
+    #: [T, DISTURBANCE_DIM]: what the disturbance token should know at each step, as the simulator
+    #: recorded it (the water's velocity in the body frame, m/s, then each thruster's efficiency),
+    #: or None (a recording without it: a vehicle's own log, or a collection before 2026-12-22).
+    #: Only ``aquawam train --teach-token`` reads it; the digest leaves it out, as it does the rest of
+    #: the simulator's truth, so recording it changed no fingerprint.
+    disturbance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         s, a = self.states, self.commands
@@ -58,6 +66,9 @@ class Episode:
             raise ValueError(f"episode {self.name}: closure steps and labels differ in length")
         if np.isinf(s).any() or not np.isfinite(a).all():
             raise ValueError(f"episode {self.name}: infinite states or non-finite commands")
+        z = self.disturbance
+        if z is not None and (z.shape != (s.shape[0], DISTURBANCE_DIM) or not np.isfinite(z).all()):
+            raise ValueError(f"episode {self.name}: disturbance {z.shape} is not finite ({s.shape[0]}, {DISTURBANCE_DIM})")
 
     @property
     def digest(self) -> str:
@@ -96,6 +107,10 @@ def _read_episode(path: Path) -> Episode:
         if "withheld_from_step" in z:
             extra["withheld_from_step"] = int(z["withheld_from_step"])
         kind = str(z["kind"]) if "kind" in z else "demo"
+        if "truth_current_body_m_s" in z and "thruster_efficiency" in z:
+            c = z["truth_current_body_m_s"].astype(np.float32)
+            extra["disturbance"] = np.concatenate(
+                [c, np.broadcast_to(z["thruster_efficiency"].astype(np.float32), (len(c), L.N_THRUSTERS))], axis=1)
         return Episode(path.stem, z["states"].astype(np.float32), z["commands"].astype(np.float32), kind, **extra)
 
 
@@ -153,7 +168,7 @@ class EpisodeSet:
         if state_dim > self.state_dim:
             raise ValueError(f"cannot widen {self.state_dim}-dim episodes to {state_dim}")
         eps = [Episode(e.name, e.states[:, :state_dim], e.commands, e.kind, e.closure_steps, e.closure_held,
-                       e.withheld_from_step) for e in self.episodes]
+                       e.withheld_from_step, e.disturbance) for e in self.episodes]
         return EpisodeSet(eps, {**self.settings, "state_dim": state_dim})
 
     def split(self, held_out_fraction: float, seed: int) -> tuple[EpisodeSet, EpisodeSet]:
@@ -216,15 +231,22 @@ class Windows:
     array is gathered on first access, so ``take(batch)`` costs only that batch's memory.
     """
 
-    def __init__(self, rows: np.ndarray, states: np.ndarray, commands: np.ndarray, history: int, horizon: int):
-        self.rows, self._s, self._a = rows, states, commands
+    def __init__(self, rows: np.ndarray, states: np.ndarray, commands: np.ndarray, history: int, horizon: int,
+                 disturbances: np.ndarray | None = None):
+        self.rows, self._s, self._a, self._z = rows, states, commands, disturbances
         self.n_history, self.horizon = history, horizon
 
     def __len__(self) -> int:
         return len(self.rows)
 
     def take(self, idx) -> Windows:
-        return Windows(self.rows[idx], self._s, self._a, self.n_history, self.horizon)
+        return Windows(self.rows[idx], self._s, self._a, self.n_history, self.horizon, self._z)
+
+    @property
+    def disturbance(self) -> np.ndarray | None:
+        """[N, DISTURBANCE_DIM] Episode.disturbance at the history's last row, t − 1 (None unless
+        every episode recorded it)."""
+        return None if self._z is None else self._z[self.rows - 1]
 
     def _span(self, lo: int, hi: int) -> np.ndarray:
         return self.rows[:, None] + np.arange(lo, hi)
@@ -278,7 +300,9 @@ def make_windows(es: EpisodeSet, history: int = L.HISTORY, horizon: int = L.H, s
         raise ValueError(f"no episode has a complete (long enough, NaN-free) window of {history} + 1 + {horizon} steps")
     states = np.concatenate([e.states for e in es.episodes]).astype(np.float32)
     commands = np.concatenate([e.commands for e in es.episodes]).astype(np.float32)
-    return Windows(rows, states, commands, history, horizon)
+    known = all(e.disturbance is not None for e in es.episodes)
+    z = np.concatenate([e.disturbance for e in es.episodes]).astype(np.float32) if known else None
+    return Windows(rows, states, commands, history, horizon, z)
 
 
 def synthetic_episodes(n: int = 6, steps: int = 120, state_dim: int = L.VEHICLE.dim, seed: int = 0) -> EpisodeSet:

@@ -167,12 +167,14 @@ class Predictor(Normalised):
         return torch.cat([pred[..., : _THR.start], a[..., : L.N_THRUSTERS], pred[..., _THR.stop :]], dim=-1)
 
     def imagine(
-        self, state: torch.Tensor, history: torch.Tensor, actions: torch.Tensor, residual: bool = True
+        self, state: torch.Tensor, history: torch.Tensor, actions: torch.Tensor, residual: bool = True,
+        token: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Eq. 2 chained H/K times. state [1|B, S], history [1|B, 16, S+13], actions [B, H, 13]
-        (SI) → states [B, H, S] (SI). The token is computed once, from the history as given."""
+        (SI) → states [B, H, S] (SI). The token is computed once, from the history as given, unless
+        the caller computed it already (``token`` = encode(history): training's teaching loss)."""
         B, k = actions.shape[0], self.config.k
-        d = self.encode(history).expand(B, -1)
+        d = (self.encode(history) if token is None else token).expand(B, -1)
         s = state.expand(B, -1)
         out = []
         for i in range(self.config.calls):

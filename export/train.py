@@ -21,7 +21,7 @@ from tqdm import tqdm
 from aquawam_edge import layout as L
 from aquawam_edge.atomic import atomic_write
 from aquawam_edge.errors import AquawamError
-from export.dataset import BLIND_KIND, PLAY_KINDS, EpisodeSet, NormStats, Windows, make_windows
+from export.dataset import BLIND_KIND, DISTURBANCE_DIM, PLAY_KINDS, EpisodeSet, NormStats, Windows, make_windows
 from export.models import (AmortizedConfig, AmortizedPolicy, EstimatorConfig, OutcomeConfig, OutcomeHead,
                            Predictor, PredictorConfig, VelocityEstimator)
 
@@ -36,7 +36,8 @@ class TrainConfig:
     after the warm-up, so f_nom stays a predictor in its own right and f_res the correction that
     d_t explains (this also makes "nominal network alone" an honest, equally trained baseline);
     verify_every: steps between dataset fingerprint checks; no_play / use_token / amortized:
-    the ablations of Table 4; width / token_dim: network sizes (paper 384 / 96)."""
+    the ablations of Table 4; width / token_dim: network sizes (paper 384 / 96); teach_token: the
+    weight of the token's teaching loss (``teaching_loss``; 0, the shipped recipe: none)."""
 
     steps: int = 3000
     batch_size: int = 64
@@ -55,6 +56,7 @@ class TrainConfig:
     token_dim: int = 96
     estimator_steps: int = 0
     outcome_steps: int = 0
+    teach_token: float = 0.0
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -62,8 +64,8 @@ class TrainConfig:
             raise ValueError(f"steps, batch_size, lr and verify_every must be positive: {self}")
         if not 0.0 <= self.nominal_warmup < 1.0 or not 0.0 < self.held_out_fraction < 1.0:
             raise ValueError(f"nominal_warmup in [0, 1) and held_out_fraction in (0, 1): {self}")
-        if self.estimator_steps < 0 or self.outcome_steps < 0 or self.nominal_weight < 0:
-            raise ValueError(f"estimator_steps/outcome_steps must be ≥ 0: {self}")
+        if self.estimator_steps < 0 or self.outcome_steps < 0 or self.nominal_weight < 0 or self.teach_token < 0:
+            raise ValueError(f"estimator_steps/outcome_steps/nominal_weight/teach_token must be ≥ 0: {self}")
 
     def steps_for(self, what: str) -> int:
         return {"estimator": self.estimator_steps, "outcome": self.outcome_steps}.get(what, 0) or self.steps
@@ -80,10 +82,12 @@ def _learned_channels(state_dim: int) -> torch.Tensor:
     return keep
 
 
-def multistep_loss(model: Predictor, w: Windows, residual: bool = True) -> torch.Tensor:
+def multistep_loss(model: Predictor, w: Windows, residual: bool = True,
+                   token: torch.Tensor | None = None) -> torch.Tensor:
     """Mean squared error over ŝ_{t+1:t+H} = imagine(s_t, H_t, a) (Eq. 2 chained, gradients
-    through every call), in units of each channel's K-step offset spread."""
-    pred = model.imagine(_t(w.state), _t(w.history), _t(w.actions), residual=residual)
+    through every call), in units of each channel's K-step offset spread (token: encode(H_t), if
+    computed already)."""
+    pred = model.imagine(_t(w.state), _t(w.history), _t(w.actions), residual=residual, token=token)
     err = (pred - _t(w.future)) / model.delta_std
     return (err[..., _learned_channels(model.config.state_dim)] ** 2).mean()
 
@@ -121,9 +125,37 @@ def _fit(module: nn.Module, n: int, loss_fn: Callable[[np.ndarray, int], torch.T
     return losses
 
 
+#: The teaching loss's targets in units of about one: the current / 0.1 m/s (play's currents are
+#: 0–0.15 m/s), each thruster's efficiency − 1 (play's are 0.4–1).
+DISTURBANCE_SCALE = 0.1
+
+
+class TokenTeacher(nn.Module):
+    """A linear head on d_t, trained beside the predictor (TrainConfig.teach_token) to regress what
+    the token should know: Episode.disturbance at the history's last row, the water's velocity in the
+    body frame and each thruster's efficiency. The end-to-end loss alone does not draw the current out
+    of 16 steps of history; taught, it does (models/README, "An oracle, and a token taught the
+    truth"). The head is for training only: the predictor, its graph and the runtime are unchanged."""
+
+    def __init__(self, token_dim: int) -> None:
+        super().__init__()
+        self.head = nn.Linear(token_dim, DISTURBANCE_DIM)
+
+    @staticmethod
+    def target(disturbance: np.ndarray) -> torch.Tensor:
+        z = _t(disturbance).clone()
+        z[:, :3] /= DISTURBANCE_SCALE
+        z[:, 3:] -= 1.0
+        return z
+
+    def loss(self, token: torch.Tensor, disturbance: np.ndarray) -> torch.Tensor:
+        return ((self.head(token) - self.target(disturbance)) ** 2).mean()
+
+
 def train_predictor(train: EpisodeSet, state_dim: int, cfg: TrainConfig,
                     check: Callable[[], None] | None = None) -> tuple[Predictor, list[float]]:
-    """f_nom, f_res and E_φ trained jointly with the multi-step loss (after the nominal warm-up)."""
+    """f_nom, f_res and E_φ trained jointly with the multi-step loss (after the nominal warm-up);
+    with cfg.teach_token, plus that weight × the token's teaching loss (TokenTeacher)."""
     torch.manual_seed(cfg.seed)
     es = train.at_scale(state_dim)
     if cfg.no_play:  # the demonstrations alone: neither play nor the runtime's own (blind) flights
@@ -133,15 +165,29 @@ def train_predictor(train: EpisodeSet, state_dim: int, cfg: TrainConfig,
                                       use_token=cfg.use_token))
     model.set_normalization(NormStats.from_episodes(es))
     warm = int(cfg.nominal_warmup * cfg.steps)
+    teacher = None
+    if cfg.teach_token:
+        if not cfg.use_token:
+            raise ValueError("teach_token: there is no token to teach without one (use_token is off)")
+        if w.disturbance is None:
+            missing = sorted(e.name for e in es.episodes if e.disturbance is None)
+            raise ValueError(f"teach_token needs every episode's recorded disturbance (a collection since "
+                             f"2026-12-22); {len(missing)} have none, e.g. {missing[:3]}")
+        teacher = TokenTeacher(cfg.token_dim)
+    module = model if teacher is None else nn.ModuleDict({"predictor": model, "teacher": teacher})
 
     def loss(idx, step):
         b = w.take(idx)
+        token = model.encode(_t(b.history)) if teacher is not None else None
+        taught = cfg.teach_token * teacher.loss(token, b.disturbance) if teacher is not None else 0.0
         if step < warm:
-            return multistep_loss(model, b, residual=False)
-        full = multistep_loss(model, b)
-        return full + cfg.nominal_weight * multistep_loss(model, b, residual=False) if cfg.nominal_weight else full
+            return multistep_loss(model, b, residual=False) + taught
+        full = multistep_loss(model, b, token=token)
+        if cfg.nominal_weight:
+            full = full + cfg.nominal_weight * multistep_loss(model, b, residual=False)
+        return full + taught
 
-    return model, _fit(model, len(w), loss, cfg, cfg.steps, f"predictor {state_dim}", check)
+    return model, _fit(module, len(w), loss, cfg, cfg.steps, f"predictor {state_dim}", check)
 
 
 def train_estimator(train: EpisodeSet, cfg: TrainConfig, init_from: Predictor | None = None,

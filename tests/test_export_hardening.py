@@ -256,7 +256,8 @@ def test_collect_refuses_a_negative_limit(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("extra", [["--scales", "19,x"], ["--scales", "20"], ["--scales", "19,19"],
                                    ["--held-out", "0"], ["--held-out", "1"], ["--steps", "0"], ["--lr", "0"],
-                                   ["--batch-size", "0"], ["--estimator-steps", "-1"], ["--seed", "-1"]])
+                                   ["--batch-size", "0"], ["--estimator-steps", "-1"], ["--seed", "-1"],
+                                   ["--teach-token", "-1"], ["--teach-token", "nan"]])
 def test_train_refuses_bad_arguments(extra, trained, tmp_path, capsys, no_work):
     _refused(["train", trained[1], "--out", tmp_path / "run", *extra, "--no-progress"], capsys)
     assert not (tmp_path / "run").exists()
@@ -268,6 +269,9 @@ def test_train_refuses_missing_or_unsplittable_or_too_narrow_data(tmp_path, caps
     assert "need ≥ 2 episodes" in _refused(["train", one, "--no-progress"], capsys)
     narrow = _save(synthetic_episodes(3, 60, L.VEHICLE.dim), tmp_path / "narrow")
     assert "19-dim states" in _refused(["train", narrow, "--scales", "19,35", "--no-progress"], capsys)
+    # teaching the token needs the simulator's recorded disturbance, which these episodes lack
+    assert "recorded no disturbance" in _refused(["train", narrow, "--scales", "19", "--teach-token", "1",
+                                                  "--no-progress"], capsys)
 
 
 def test_train_stops_with_a_message_when_the_dataset_changes_mid_run(trained, tmp_path, monkeypatch, capsys):

@@ -325,3 +325,62 @@ def test_train_all_lanes_in_two_processes_give_the_same_networks():
         a, b = one[name].state_dict(), two[name].state_dict()
         assert all(torch.allclose(a[k], b[k], atol=1e-6) for k in a), name
     assert rep2["predictor_35"]["loss_last"] == pytest.approx(rep1["predictor_35"]["loss_last"], rel=1e-5)
+
+
+def _with_disturbance(es: EpisodeSet, seed: int = 0) -> EpisodeSet:
+    """``es`` with a recorded disturbance: a constant body-frame current and efficiencies per episode."""
+    from dataclasses import replace
+
+    from export.dataset import DISTURBANCE_DIM
+
+    rng = np.random.default_rng(seed)
+    eps = []
+    for e in es.episodes:
+        z = np.concatenate([rng.uniform(-0.15, 0.15, 3), rng.uniform(0.4, 1.0, DISTURBANCE_DIM - 3)])
+        eps.append(replace(e, disturbance=np.tile(z, (len(e.states), 1)).astype(np.float32)))
+    return EpisodeSet(eps, es.settings)
+
+
+def test_teaching_the_token_trains_beside_the_predictor_and_leaves_the_network_as_shipped():
+    plain = synthetic_episodes(4, 80, 19, seed=3)
+    taught_es = _with_disturbance(plain)
+    assert taught_es.fingerprint == plain.fingerprint  # the truth is outside the digest
+    # Off (the shipped recipe), a recorded disturbance changes nothing.
+    _, a = T.train_predictor(plain, 19, _cfg(nominal_warmup=0.0))
+    _, b = T.train_predictor(taught_es, 19, _cfg(nominal_warmup=0.0))
+    assert a == b
+    model, losses = T.train_predictor(taught_es, 19, _cfg(teach_token=1.0))
+    _, again = T.train_predictor(taught_es, 19, _cfg(teach_token=1.0))
+    assert losses == again and losses != b
+    assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:5])
+    fresh = Predictor(model.config)
+    fresh.load_state_dict(model.state_dict())  # no teacher weights in it: the graph and the runtime are unchanged
+    w = make_windows(taught_es)
+    z = T.TokenTeacher.target(w.disturbance[:3])
+    np.testing.assert_allclose(z[:, :3].numpy(), w.disturbance[:3, :3] / 0.1, rtol=1e-6)
+    np.testing.assert_allclose(z[:, 3:].numpy(), w.disturbance[:3, 3:] - 1.0, rtol=1e-6)
+    e0 = taught_es.episodes[0]
+    np.testing.assert_array_equal(w.disturbance[0], e0.disturbance[w.rows[0] - 1])
+
+
+def test_teaching_the_token_needs_every_episodes_disturbance():
+    es = synthetic_episodes(3, 60, 19, seed=1)
+    mixed = EpisodeSet(_with_disturbance(es).episodes[:2] + es.episodes[2:], es.settings)
+    assert make_windows(mixed).disturbance is None
+    with pytest.raises(ValueError, match="teach_token needs every episode's recorded disturbance"):
+        T.train_predictor(mixed, 19, _cfg(teach_token=1.0))
+    with pytest.raises(ValueError, match="use_token is off"):
+        T.train_predictor(_with_disturbance(es), 19, _cfg(teach_token=1.0, use_token=False))
+
+
+def test_a_recorded_disturbance_is_read_with_the_episode(tmp_path):
+    e = synthetic_episodes(1, 60, 19, seed=2).episodes[0]
+    cur = np.random.default_rng(0).uniform(-0.1, 0.1, (len(e.states), 3)).astype(np.float32)
+    eff = np.linspace(0.5, 1.0, L.N_THRUSTERS).astype(np.float32)
+    np.savez(tmp_path / "a.npz", states=e.states, commands=e.commands, kind="demo",
+             truth_current_body_m_s=cur, thruster_efficiency=eff)
+    np.savez(tmp_path / "b.npz", states=e.states, commands=e.commands, kind="demo")
+    got = {x.name: x for x in EpisodeSet.load(tmp_path).episodes}
+    np.testing.assert_array_equal(got["a"].disturbance, np.concatenate([cur, np.tile(eff, (len(cur), 1))], 1))
+    assert got["b"].disturbance is None
+    assert got["a"].digest == got["b"].digest
