@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 from aquawam_edge.cli import main as aquawam
+from aquawam_edge.cli_args import nonnegative_float
 
 #: The shipped recipe: optimiser steps per network at batch 64, paper widths (384 / 96); sized so
 #: that collect + train + export fit in 60 minutes on the shared 2-core machine, the two scales'
@@ -65,7 +66,9 @@ def _has_blind_flights(data: Path) -> bool:
 
 
 def make_bundle(out: Path, data: Path, work: Path, workers: int, threads: int, fresh: bool,
-                blind: int = 0) -> dict:
+                blind: int = 0, recipe: dict | None = None) -> dict:
+    """recipe: ``aquawam train``'s options for both trainings (default RECIPE)."""
+    recipe = dict(RECIPE if recipe is None else recipe)
     if fresh and data.exists():
         shutil.rmtree(data)
     timings: dict = {}
@@ -77,18 +80,18 @@ def make_bundle(out: Path, data: Path, work: Path, workers: int, threads: int, f
         _stage(timings, "collect", ["collect", str(data), "--workers", str(workers), "--no-progress"])
     if blind:
         if not (stage1 / "manifest.json").exists() or not flights_begun:
-            _stage(timings, "train_stage1", _train_argv(data, work / "stage1", work / "stage1_report.json", RECIPE,
+            _stage(timings, "train_stage1", _train_argv(data, work / "stage1", work / "stage1_report.json", recipe,
                                                         threads, workers=workers))
             _stage(timings, "export_stage1", ["export", str(work / "stage1" / "checkpoint.pt"), "--out", str(stage1),
                                               "--data", str(data)])
         _stage(timings, "collect_blind", ["collect", str(data), "--blind", str(blind), "--blind-bundle", str(stage1),
                                           "--extend", "--workers", str(workers), "--no-progress"])
-    _stage(timings, "train", _train_argv(data, work, report, RECIPE, threads, workers=workers))
+    _stage(timings, "train", _train_argv(data, work, report, recipe, threads, workers=workers))
     _stage(timings, "export", ["export", str(work / "checkpoint.pt"), "--out", str(out), "--data", str(data)])
     _stage(timings, "check_bundle", ["check-bundle", str(out)])
     timings["total"] = round(time.perf_counter() - t_all, 1)
     size = sum(p.stat().st_size for p in out.iterdir())
-    info = {"timings_s": timings, "bundle_bytes": size, "recipe": RECIPE, "blind_flights": blind,
+    info = {"timings_s": timings, "bundle_bytes": size, "recipe": recipe, "blind_flights": blind,
             "workers": workers, "torch_threads": threads,
             "machine": {**machine(), "load_average_at_end": os.getloadavg()}}
     (out.parent / "make_bundle_timing.json").write_text(json.dumps(info, indent=1))
@@ -135,12 +138,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--blind", type=int, default=BLIND_FLIGHTS,
                    help=f"blind flights of a first bundle to train on as well (default {BLIND_FLIGHTS}; 0: none)")
     p.add_argument("--ablations", action="store_true", help="train the ablation variants on --data instead")
+    p.add_argument("--teach-token", type=nonnegative_float, default=0.0, metavar="WEIGHT",
+                   help="train with aquawam train --teach-token WEIGHT (not the shipped recipe; models/README.md)")
     a = p.parse_args(argv)
     if a.ablations:
         s = ablations(a.data, a.work / "ablations", a.out.parent / "ablation_report.json", a.threads)
         print(json.dumps(s["timings_s"], indent=1))
         return 0
-    info = make_bundle(a.out, a.data, a.work, a.workers, a.threads, a.fresh, a.blind)
+    recipe = {**RECIPE, **({"teach_token": a.teach_token} if a.teach_token else {})}
+    info = make_bundle(a.out, a.data, a.work, a.workers, a.threads, a.fresh, a.blind, recipe)
     print(json.dumps(info, indent=1))
     return 0
 

@@ -250,3 +250,25 @@ def test_make_bundle_records_what_the_datasets_bits_depend_on():
     assert m["numpy"] == np.__version__ and m["mujoco"] == mujoco.__version__
     assert isinstance(m["numpy_simd_found"], list)
     json.dumps(m)  # it goes into make_bundle_timing.json
+
+
+def test_make_bundle_passes_the_token_teaching_to_both_trainings(monkeypatch, tmp_path):
+    """`python -m export.make_bundle --teach-token W` trains both stages with `aquawam train --teach-token W`
+    (every other option the shipped recipe's); without it the argv is the shipped recipe's alone."""
+    import export.make_bundle as M
+
+    seen = []
+    monkeypatch.setattr(M, "make_bundle", lambda *a: seen.append(a[-1]) or {})
+    M.main(["--teach-token", "0.5", "--out", str(tmp_path / "b")])
+    M.main(["--out", str(tmp_path / "b")])
+    assert seen == [{**M.RECIPE, "teach_token": 0.5}, M.RECIPE]
+    argv = M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[0], 1)
+    assert argv[argv.index("--teach-token") + 1] == "0.5"
+    assert "--teach-token" not in M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[1], 1)
+    import argparse
+
+    from export.cli_train import add_arguments
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert parser.parse_args(argv[1:]).teach_token == 0.5
