@@ -36,9 +36,9 @@ import torch
 
 from aquawam_edge import layout as L
 from aquawam_edge.atomic import json_finite
-from export.dataset import BLIND_KIND, EpisodeSet, NormStats, Windows, make_windows
+from export.dataset import BLIND_KIND, DISTURBANCE_DIM, EpisodeSet, NormStats, Windows, make_windows
 from export.models import Predictor, PredictorConfig
-from export.train import (FossenLinear, TrainConfig, _fit, _learned_channels, _t, constant_velocity,
+from export.train import (FossenLinear, TokenTeacher, TrainConfig, _fit, _learned_channels, _t, constant_velocity,
                           end_position_error, eq4_pulses, load_checkpoint, predicted_velocity, predictor_report, rmse)
 
 OUT = Path("runs/loss_study")
@@ -115,8 +115,8 @@ class CurrentKinematics(Predictor):
         return torch.cat(out, dim=1)
 
 
-#: E12's truth per row: the body-frame current / _CURRENT_SCALE (3) and each thruster's efficiency − 1 (8).
-ORACLE_DIM = 3 + 8
+#: E12's truth per row (export.dataset.DISTURBANCE_DIM, in TokenTeacher.target's units).
+ORACLE_DIM = DISTURBANCE_DIM
 
 
 class OracleWindows(Windows):
@@ -136,26 +136,14 @@ class OracleWindows(Windows):
         return np.concatenate([self._s[r], self._a[r], self._z[r]], axis=2)
 
 
-def oracle_truth(es: EpisodeSet, folder: Path) -> np.ndarray:
-    """[rows, ORACLE_DIM] float32 for ``es``'s episodes in order (as make_windows concatenates them),
-    from each episode file's ``truth_current_body_m_s`` and ``thruster_efficiency``."""
-    out = []
-    for e in es.episodes:
-        with np.load(folder / f"{e.name}.npz") as z:
-            if "truth_current_body_m_s" not in z:
-                raise SystemExit(f"{folder}/{e.name}.npz has no truth_current_body_m_s: E12 needs a collection "
-                                 "recorded since 2026-12-22 (aquawam collect)")
-            c = z["truth_current_body_m_s"].astype(np.float32) / _CURRENT_SCALE
-            eff = np.broadcast_to(z["thruster_efficiency"].astype(np.float32) - 1.0, (len(c), 8))
-        if len(c) != len(e.states):
-            raise ValueError(f"{e.name}: {len(c)} truth rows for {len(e.states)} states")
-        out.append(np.concatenate([c, eff], axis=1))
-    return np.concatenate(out)
-
-
-def oracle_windows(es: EpisodeSet, folder: Path, history: int = L.HISTORY) -> OracleWindows:
+def oracle_windows(es: EpisodeSet, history: int = L.HISTORY) -> OracleWindows:
+    """The windows of ``es`` with each row's Episode.disturbance in the units the token is taught
+    (export.train.TokenTeacher.target: the current / 0.1 m/s, the efficiencies − 1)."""
     w = make_windows(es, history=history)
-    return OracleWindows(w.rows, w._s, w._a, history, w.horizon, oracle_truth(es, folder))
+    if w._z is None:
+        raise SystemExit("E12–E14 need every episode's recorded disturbance (truth_current_body_m_s): a "
+                         "collection since 2026-12-22 (aquawam collect)")
+    return OracleWindows(w.rows, w._s, w._a, history, w.horizon, TokenTeacher.target(w._z).numpy())
 
 
 class OracleKinematics(CurrentKinematics):
@@ -238,7 +226,7 @@ def make_loss(vel_weight: float, epos_weight: float, epos_scale: np.ndarray | No
 def windows(name: str, es: EpisodeSet, history: int = L.HISTORY) -> Windows:
     """The variant's windows of ``es`` (19 dims): with the truth columns for an oracle variant."""
     es = es.at_scale(S)
-    return oracle_windows(es, DATA, history) if name in ORACLE or name in AUX else make_windows(es, history=history)
+    return oracle_windows(es, history) if name in ORACLE or name in AUX else make_windows(es, history=history)
 
 
 def variant_model(name: str, config: PredictorConfig) -> Predictor:

@@ -120,21 +120,24 @@ def test_dvl_floors_count_only_the_noise():
     assert f["predictor_vs_clean"]["rmse"] == pytest.approx(0.0, abs=1e-6)
 
 
-def test_the_oracle_reads_each_rows_truth_and_turns_the_true_current(tmp_path):
-    """E12: the history carries each row's truth (episode files' body-frame current and thruster
+def test_the_oracle_reads_each_rows_truth_and_turns_the_true_current():
+    """E12: the history carries each row's truth (the episodes' recorded body-frame current and thruster
     efficiencies, in make_windows' order); the rotation term turns that current, not an estimate."""
-    from export.dataset import make_windows, synthetic_episodes
+    from dataclasses import replace
+
+    from export.dataset import EpisodeSet, make_windows, synthetic_episodes
     from export.loss_study import ORACLE_DIM, OracleKinematics, oracle_windows
 
     es = synthetic_episodes(n=2, steps=80, seed=2)
     rng = np.random.default_rng(0)
-    truth = {}
+    truth, eps = {}, []
     for e in es.episodes:
         c = rng.uniform(-0.1, 0.1, (len(e.states), 3)).astype(np.float32)
         eff = rng.uniform(0.4, 1.0, 8).astype(np.float32)
-        np.savez(tmp_path / f"{e.name}.npz", truth_current_body_m_s=c, thruster_efficiency=eff)
+        eps.append(replace(e, disturbance=np.concatenate([c, np.tile(eff, (len(c), 1))], axis=1)))
         truth[e.name] = (c, eff)
-    w, plain = oracle_windows(es, tmp_path), make_windows(es)
+    es = EpisodeSet(eps, es.settings)
+    w, plain = oracle_windows(es), make_windows(es)
     np.testing.assert_array_equal(w.rows, plain.rows)
     b = w.take(slice(len(w) - 3, len(w)))  # the second episode's last windows
     assert b.history.shape == (3, L.HISTORY, S + L.COMMAND_DIM + ORACLE_DIM)
