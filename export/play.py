@@ -169,8 +169,9 @@ def _meta(spec, kind: str) -> dict:
 
 def current_body(quats_wxyz, currents_world_m_s) -> np.ndarray:
     """The water's velocity in the body frame, R(q)ᵀ c per step [T, 3] float32: the truth the
-    disturbance token should learn (the loss study's oracle, export.loss_study E12). Recorded beside
-    the episode's arrays; no reader of the runtime's data needs it, and the digest leaves it out."""
+    disturbance token should know (export.dataset.Episode.disturbance, which ``aquawam train
+    --teach-token`` and the loss study's E12–E14 read). Recorded beside the episode's arrays, outside
+    its digest."""
     return np.asarray([quat_to_matrix(q).T @ np.asarray(c, float) for q, c in zip(quats_wxyz, currents_world_m_s)],
                       np.float32).reshape(-1, 3)
 

@@ -272,3 +272,14 @@ def test_make_bundle_passes_the_token_teaching_to_both_trainings(monkeypatch, tm
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     assert parser.parse_args(argv[1:]).teach_token == 0.5
+
+
+def test_the_recorded_current_is_the_waters_velocity_in_the_body_frame():
+    """A hull heading east (yaw 90°, FRD) in a northward current sees the water go to port (−y)."""
+    from export.play import current_body
+    from sim.env import rpy_to_quat
+
+    q = [rpy_to_quat((0.0, 0.0, 0.0)), rpy_to_quat((0.0, 0.0, np.pi / 2)), rpy_to_quat((0.0, 0.0, np.pi))]
+    got = current_body(q, [(0.1, 0.0, 0.0)] * 3)
+    np.testing.assert_allclose(got, [[0.1, 0.0, 0.0], [0.0, -0.1, 0.0], [-0.1, 0.0, 0.0]], atol=1e-7)
+    assert got.dtype == np.float32 and current_body([], []).shape == (0, 3)
