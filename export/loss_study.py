@@ -125,15 +125,15 @@ class OracleWindows(Windows):
 
     def __init__(self, rows, states, commands, history, horizon, truth: np.ndarray) -> None:
         super().__init__(rows, states, commands, history, horizon)
-        self._z = truth
+        self._truth = truth
 
     def take(self, idx) -> "OracleWindows":
-        return OracleWindows(self.rows[idx], self._s, self._a, self.n_history, self.horizon, self._z)
+        return OracleWindows(self.rows[idx], self._s, self._a, self.n_history, self.horizon, self._truth)
 
     @property
     def history(self) -> np.ndarray:  # noqa: D102 — Windows.history plus the truth columns
         r = self._span(-self.n_history, 0)
-        return np.concatenate([self._s[r], self._a[r], self._z[r]], axis=2)
+        return np.concatenate([self._s[r], self._a[r], self._truth[r]], axis=2)
 
 
 def oracle_windows(es: EpisodeSet, history: int = L.HISTORY) -> OracleWindows:
