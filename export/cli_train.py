@@ -75,8 +75,8 @@ def run(args: argparse.Namespace) -> int:
         es.split(cfg.held_out_fraction, cfg.seed)
     except (OSError, ValueError) as exc:  # no folder or episodes, an unreadable episode, too few to split
         raise SystemExit(f"aquawam train: {args.data}: {exc}") from None
-    if cfg.teach_token and any(e.disturbance is None for e in es.episodes):
-        missing = [e.name for e in es.episodes if e.disturbance is None]
+    missing = [e.name for e in es.episodes if e.disturbance is None] if cfg.teach_token else []
+    if missing:
         raise SystemExit(f"aquawam train: --teach-token: {len(missing)} episodes of {args.data} recorded no "
                          f"disturbance (truth_current_body_m_s; collections since 2026-12-22), e.g. {missing[0]}")
     scales = tuple(args.scales)

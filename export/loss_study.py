@@ -64,6 +64,7 @@ VARIANTS["E13"] = VARIANTS["E14"] = (1.0, 0.0, 0.1)
 #: also turns the head's current with the yaw, as E9. The run-time inputs are the shipped ones.
 AUX = {"E13": False, "E14": True}
 AUX_WEIGHT = 1.0
+TRUTH_WINDOWS = ORACLE | set(AUX)  # the variants whose windows carry the truth columns (OracleWindows)
 _CURRENT_SCALE = 0.1  # ĉ_b's head outputs in units of 0.1 m/s: play's currents are 0–0.15 m/s
 _YAW_RATE = L.StateLayout.angular_rate.stop - 1
 
@@ -226,7 +227,7 @@ def make_loss(vel_weight: float, epos_weight: float, epos_scale: np.ndarray | No
 def windows(name: str, es: EpisodeSet, history: int = L.HISTORY) -> Windows:
     """The variant's windows of ``es`` (19 dims): with the truth columns for an oracle variant."""
     es = es.at_scale(S)
-    return oracle_windows(es, history) if name in ORACLE or name in AUX else make_windows(es, history=history)
+    return oracle_windows(es, history) if name in TRUTH_WINDOWS else make_windows(es, history=history)
 
 
 def variant_model(name: str, config: PredictorConfig) -> Predictor:
@@ -236,17 +237,15 @@ def variant_model(name: str, config: PredictorConfig) -> Predictor:
 
 
 def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epos_weight: float, dropout: float,
-                  check=None, encoder_dropout: float = 0.1, kinematic: bool = False, history: int = L.HISTORY,
-                  name: str = ""):
+                  check=None, encoder_dropout: float = 0.1, history: int = L.HISTORY, name: str = ""):
     """train_predictor with the variant's loss, dropout and history length (same seeds, warm-up and
-    nominal weight); ``name`` in ORACLE: the oracle's network and windows."""
+    nominal weight); ``name``: the variant's network and windows (variant_model, windows)."""
     torch.manual_seed(cfg.seed)
     es = train_es.at_scale(S)
     w = windows(name, es, history)
     config = PredictorConfig(state_dim=S, width=cfg.width, token_dim=cfg.token_dim, dropout=dropout,
                              encoder_dropout=encoder_dropout)
-    model = variant_model(name, config) if name in ORACLE or name in AUX else \
-        (CurrentKinematics if kinematic else Predictor)(config)
+    model = variant_model(name, config)
     model.set_normalization(NormStats.from_episodes(es))
     scale = end_position_scale(w) if epos_weight else None
     ms = make_loss(vel_weight, epos_weight, scale)
@@ -298,8 +297,7 @@ def cmd_train(name: str, steps: int, reference: Path | None = None) -> None:
     es, train, held = load_split(cfg)
     tcfg = dataclasses.replace(cfg, seed=TRAIN_SEED.get(name, cfg.seed), lr=LR.get(name, cfg.lr))
     t0 = time.time()
-    model, losses, scale = train_variant(train, tcfg, vw, ew, dr, es.verify, ENC_DROPOUT.get(name, 0.1),
-                                         name in KINEMATIC_CURRENT, hist, name)
+    model, losses, scale = train_variant(train, tcfg, vw, ew, dr, es.verify, ENC_DROPOUT.get(name, 0.1), hist, name)
     secs = time.time() - t0
     torch.save(model.state_dict(), OUT / f"{name}.pt")
     tr_w, held_w = windows(name, train, hist), windows(name, held, hist)
@@ -407,7 +405,7 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
     source.update(data=str(DATA), dataset_fingerprint=es.fingerprint)
     h19 = held.at_scale(S)
     hist = HISTORY_STEPS.get(name, L.HISTORY)
-    oracle = (name in ORACLE or name in AUX) and checkpoint is None
+    oracle = name in TRUTH_WINDOWS and checkpoint is None
     tr_w, hw = windows(name if oracle else "", train, hist), windows(name if oracle else "", h19, hist)
     true = hw.future[:, :, _VEL]
     pv, nv = predicted_velocity(model, hw), predicted_velocity(model, hw, residual=False)
