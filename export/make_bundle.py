@@ -31,8 +31,11 @@ from aquawam_edge.cli_args import nonnegative_float
 #: that collect + train + export fit in 60 minutes on the shared 2-core machine, the two scales'
 #: lanes trained side by side (``--workers``). 8000 predictor steps lower the held-out error by a
 #: tenth and fit the hour too, but flew worse in the closed loop (models/README.md): not shipped.
+#: The token is taught the recorded disturbance in training (``teach_token``, export.train.TokenTeacher;
+#: since 2026-12-22, models/README.md "An oracle, and a token taught the truth"): it flew better
+#: under DVL dropout, and the bundle's graphs and contract are those of an untaught training.
 RECIPE = {"steps": 1500, "estimator_steps": 1500, "outcome_steps": 1500, "batch_size": 64, "width": 384,
-          "token_dim": 96}
+          "token_dim": 96, "teach_token": 1.0}
 #: Blind flights of the first bundle that the shipped one is trained on as well (``--blind``;
 #: models/README.md "Blind flights").
 BLIND_FLIGHTS = 120
@@ -138,14 +141,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--blind", type=int, default=BLIND_FLIGHTS,
                    help=f"blind flights of a first bundle to train on as well (default {BLIND_FLIGHTS}; 0: none)")
     p.add_argument("--ablations", action="store_true", help="train the ablation variants on --data instead")
-    p.add_argument("--teach-token", type=nonnegative_float, default=0.0, metavar="WEIGHT",
-                   help="train with aquawam train --teach-token WEIGHT (not the shipped recipe; models/README.md)")
+    p.add_argument("--teach-token", type=nonnegative_float, default=None, metavar="WEIGHT",
+                   help=f"the token's teaching weight for both trainings (default {RECIPE['teach_token']:g}, "
+                        "the shipped recipe; 0: untaught)")
     a = p.parse_args(argv)
     if a.ablations:
         s = ablations(a.data, a.work / "ablations", a.out.parent / "ablation_report.json", a.threads)
         print(json.dumps(s["timings_s"], indent=1))
         return 0
-    recipe = {**RECIPE, **({"teach_token": a.teach_token} if a.teach_token else {})}
+    recipe = dict(RECIPE)
+    if a.teach_token is not None:
+        recipe["teach_token"] = a.teach_token
+    if not recipe["teach_token"]:
+        del recipe["teach_token"]  # untaught: the argv of the recipe before teaching, bit for bit
     info = make_bundle(a.out, a.data, a.work, a.workers, a.threads, a.fresh, a.blind, recipe)
     print(json.dumps(info, indent=1))
     return 0

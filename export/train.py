@@ -37,7 +37,8 @@ class TrainConfig:
     d_t explains (this also makes "nominal network alone" an honest, equally trained baseline);
     verify_every: steps between dataset fingerprint checks; no_play / use_token / amortized:
     the ablations of Table 4; width / token_dim: network sizes (paper 384 / 96); teach_token: the
-    weight of the token's teaching loss (``TokenTeacher``; 0, the shipped recipe: none)."""
+    weight of the token's teaching loss (``TokenTeacher``; 0: none; the shipped recipe,
+    export.make_bundle.RECIPE, uses 1)."""
 
     steps: int = 3000
     batch_size: int = 64

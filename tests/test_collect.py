@@ -253,18 +253,24 @@ def test_make_bundle_records_what_the_datasets_bits_depend_on():
 
 
 def test_make_bundle_passes_the_token_teaching_to_both_trainings(monkeypatch, tmp_path):
-    """`python -m export.make_bundle --teach-token W` trains both stages with `aquawam train --teach-token W`
-    (every other option the shipped recipe's); without it the argv is the shipped recipe's alone."""
+    """The shipped recipe teaches the token (`aquawam train --teach-token 1`); `python -m export.make_bundle
+    --teach-token W` gives both stages weight W instead, and `--teach-token 0` the untaught recipe, whose
+    argv has no teaching option at all (so it trains as before teaching existed)."""
     import export.make_bundle as M
 
+    assert M.RECIPE["teach_token"] == 1.0
     seen = []
     monkeypatch.setattr(M, "make_bundle", lambda *a: seen.append(a[-1]) or {})
     M.main(["--teach-token", "0.5", "--out", str(tmp_path / "b")])
     M.main(["--out", str(tmp_path / "b")])
-    assert seen == [{**M.RECIPE, "teach_token": 0.5}, M.RECIPE]
+    M.main(["--teach-token", "0", "--out", str(tmp_path / "b")])
+    untaught = {k: v for k, v in M.RECIPE.items() if k != "teach_token"}
+    assert seen == [{**M.RECIPE, "teach_token": 0.5}, M.RECIPE, untaught]
     argv = M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[0], 1)
     assert argv[argv.index("--teach-token") + 1] == "0.5"
-    assert "--teach-token" not in M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[1], 1)
+    shipped = M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[1], 1)
+    assert shipped[shipped.index("--teach-token") + 1] == "1.0"
+    assert "--teach-token" not in M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[2], 1)
     import argparse
 
     from export.cli_train import add_arguments
@@ -272,6 +278,7 @@ def test_make_bundle_passes_the_token_teaching_to_both_trainings(monkeypatch, tm
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     assert parser.parse_args(argv[1:]).teach_token == 0.5
+    assert parser.parse_args(shipped[1:]).teach_token == 1.0
 
 
 def test_the_recorded_current_is_the_waters_velocity_in_the_body_frame():
