@@ -345,7 +345,7 @@ def test_teaching_the_token_trains_beside_the_predictor_and_leaves_the_network_a
     plain = synthetic_episodes(4, 80, 19, seed=3)
     taught_es = _with_disturbance(plain)
     assert taught_es.fingerprint == plain.fingerprint  # the truth is outside the digest
-    # Off (the shipped recipe), a recorded disturbance changes nothing.
+    # Off (teach_token 0), a recorded disturbance changes nothing.
     _, a = T.train_predictor(plain, 19, _cfg(nominal_warmup=0.0))
     _, b = T.train_predictor(taught_es, 19, _cfg(nominal_warmup=0.0))
     assert a == b
