@@ -194,6 +194,31 @@ class AuxToken(CurrentKinematics):
         return ((self.aux_head(self.encode(history)) - history[:, -1, -ORACLE_DIM:]) ** 2).mean()
 
 
+def taught_truth_scores(model: AuxToken, w: OracleWindows, strong_m_s: float = 0.05) -> dict:
+    """How exactly a taught token (E13/E14) knows each part of the disturbance, on windows that carry
+    the truth (OracleWindows): the horizontal body-frame current as a vector (RMSE against the RMS of
+    the current itself, i.e. against a head that says "no current"), its direction where the current
+    is at least ``strong_m_s`` (median angle), and each thruster's efficiency (R² against the mean
+    efficiency, the head that knows nothing)."""
+    with torch.no_grad():
+        z_hat = np.concatenate([model.aux_head(model.encode(torch.as_tensor(w.take(slice(i, i + 2048)).history))).numpy()
+                                for i in range(0, len(w), 2048)])
+    z = w.history[:, -1, -ORACLE_DIM:]
+    c_hat, c = z_hat[:, :2] * _CURRENT_SCALE, z[:, :2] * _CURRENT_SCALE
+    strong = np.linalg.norm(c, axis=1) >= strong_m_s
+    cos = (c_hat * c).sum(1) / np.maximum(np.linalg.norm(c_hat, axis=1) * np.linalg.norm(c, axis=1), 1e-12)
+    eff_hat, eff = z_hat[:, 3:], z[:, 3:]  # efficiency − 1, per thruster
+    r2 = 1.0 - ((eff_hat - eff) ** 2).mean(0) / np.maximum(eff.var(0), 1e-12)
+    return {"current_rmse_m_s": float(np.sqrt(((c_hat - c) ** 2).sum(1).mean())),
+            "current_rms_m_s": float(np.sqrt((c ** 2).sum(1).mean())),
+            "strong_windows": int(strong.sum()),
+            "direction_error_median_deg": float(np.degrees(np.median(np.arccos(np.clip(cos[strong], -1, 1))))),
+            "direction_error_p90_deg": float(np.degrees(np.quantile(np.arccos(np.clip(cos[strong], -1, 1)), 0.9))),
+            "efficiency_rmse": [float(x) for x in np.sqrt(((eff_hat - eff) ** 2).mean(0))],
+            "efficiency_std": [float(x) for x in eff.std(0)],
+            "efficiency_r2": [float(x) for x in r2]}
+
+
 def end_position_scale(w: Windows) -> np.ndarray:
     """Per-axis std over the windows of Σ_k dt (v_{t+k} − v_t): the end-position error of the
     constant-velocity guess, so the term is in the same 'spread' units as the offset loss [3]."""
@@ -474,6 +499,9 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
                                       for what, f, x in (("median_abs_hat", np.median, c_hat),
                                                          ("mean_abs_true", np.mean, cur))}}
         print(json.dumps(res["current_estimate"], indent=1))
+    if isinstance(model, AuxToken):  # what the taught head reads from d_t, against the truth it was taught
+        res["taught_truth"] = taught_truth_scores(model, hw)
+        print(json.dumps(res["taught_truth"], indent=1))
     (OUT / f"{name}_breakdown.json").write_text(json.dumps(json_finite(res), indent=1))
     for k, v in out.items():
         print(f"{k:22s} " + " ".join(f"{kk}={vv:.4g}" if isinstance(vv, float) else f"{kk}={vv}"

@@ -187,3 +187,34 @@ def test_the_taught_token_reads_only_the_history_and_regresses_the_truth():
         m.aux_head.bias.zero_()
         want = (hist[:, -1, -ORACLE_DIM:] ** 2).mean()
         torch.testing.assert_close(m.aux_loss(hist), want)
+
+
+def test_taught_truth_scores_a_head_that_knows_nothing_and_one_that_knows_it_all():
+    """taught_truth_scores: a head that says "no current, nominal thrusters" scores the current's own
+    RMS and R² ≤ 0; a head that reads the truth back scores 0 error, 0° and R² 1."""
+    from dataclasses import replace
+
+    from export.dataset import EpisodeSet, synthetic_episodes
+    from export.loss_study import ORACLE_DIM, AuxToken, oracle_windows, taught_truth_scores
+
+    es = synthetic_episodes(n=3, steps=60, seed=4)
+    rng = np.random.default_rng(1)
+    eps = []
+    for e in es.episodes:
+        c = np.tile(rng.uniform(-0.12, 0.12, 3), (len(e.states), 1)).astype(np.float32)
+        eff = rng.uniform(0.5, 1.0, 8).astype(np.float32)
+        eps.append(replace(e, disturbance=np.concatenate([c, np.tile(eff, (len(c), 1))], axis=1)))
+    w = oracle_windows(EpisodeSet(eps, es.settings))
+    m = AuxToken(PredictorConfig(state_dim=S, width=8, token_dim=ORACLE_DIM)).eval()
+    with torch.no_grad():
+        m.aux_head.weight.zero_()
+        m.aux_head.bias.zero_()
+    blind = taught_truth_scores(m, w)
+    assert blind["current_rmse_m_s"] == pytest.approx(blind["current_rms_m_s"], rel=1e-6)
+    assert all(r <= 1e-6 for r in blind["efficiency_r2"])
+    m.encode = lambda history: history[:, -1, -ORACLE_DIM:]  # the truth itself, through an identity head
+    with torch.no_grad():
+        m.aux_head.weight.copy_(torch.eye(ORACLE_DIM))
+    seer = taught_truth_scores(m, w)
+    assert seer["current_rmse_m_s"] < 1e-7 and seer["direction_error_median_deg"] < 0.1
+    assert seer["strong_windows"] > 0 and all(r > 0.999999 for r in seer["efficiency_r2"])
