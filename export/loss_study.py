@@ -17,7 +17,8 @@ turned over the horizon and the current (a current fixed in the world turns in t
 E9 adds that turning as kinematics (``CurrentKinematics``); its breakdown says how well the token
 knows the current (|ĉ_b| against the episode's |c|). E12 is an oracle: its token is told the true
 body-frame current and thruster efficiencies (``OracleKinematics``; the collection's
-``truth_current_body_m_s``), so it bounds what any disturbance token can give. ``fit`` compares 20,000 training
+``truth_current_body_m_s``), so it bounds what any disturbance token can give; E15 is told the current
+alone and E16 the efficiencies alone. ``fit`` compares 20,000 training
 windows with 20,000 held-out ones. Defaults: data/aquawam-v1b (the shipped
 bundle's), runs/loss_study.
 Results of 2026-12-15: models/README.md.
@@ -57,14 +58,16 @@ VARIANTS["E9"] = (1.0, 0.0, 0.1)
 KINEMATIC_CURRENT = {"E9"}  # E9: the shipped recipe with CurrentKinematics' rotation term
 VARIANTS["E10"] = VARIANTS["E11"] = (1.0, 0.0, 0.1)
 HISTORY_STEPS = {"E10": 48, "E11": 96}  # E10, E11: the shipped recipe on a longer history (4.8, 9.6 s)
-VARIANTS["E12"] = (1.0, 0.0, 0.1)
-ORACLE = {"E12"}  # E12: told the true current and efficiencies (OracleKinematics): the token's upper bound
+VARIANTS["E12"] = VARIANTS["E15"] = VARIANTS["E16"] = (1.0, 0.0, 0.1)
+#: E12: told the true current and efficiencies (OracleKinematics): the token's upper bound; E15 told the
+#: current alone, E16 the efficiencies alone, to split the oracle's gain between the two.
+ORACLE = {"E12": ("current", "efficiency"), "E15": ("current",), "E16": ("efficiency",)}
 VARIANTS["E13"] = VARIANTS["E14"] = (1.0, 0.0, 0.1)
 #: E13, E14: the token taught the truth in training only (AuxToken: a head on d_t regresses it); E14
 #: also turns the head's current with the yaw, as E9. The run-time inputs are the shipped ones.
 AUX = {"E13": False, "E14": True}
 AUX_WEIGHT = 1.0
-TRUTH_WINDOWS = ORACLE | set(AUX)  # the variants whose windows carry the truth columns (OracleWindows)
+TRUTH_WINDOWS = set(ORACLE) | set(AUX)  # the variants whose windows carry the truth columns (OracleWindows)
 _CURRENT_SCALE = 0.1  # ĉ_b's head outputs in units of 0.1 m/s: play's currents are 0–0.15 m/s
 _YAW_RATE = L.StateLayout.angular_rate.stop - 1
 
@@ -142,7 +145,7 @@ def oracle_windows(es: EpisodeSet, history: int = L.HISTORY) -> OracleWindows:
     (export.train.TokenTeacher.target: the current / 0.1 m/s, the efficiencies − 1)."""
     w = make_windows(es, history=history)
     if w._z is None:
-        raise SystemExit("E12–E14 need every episode's recorded disturbance (truth_current_body_m_s): a "
+        raise SystemExit("E12–E16 need every episode's recorded disturbance (truth_current_body_m_s): a "
                          "collection since 2026-12-22 (aquawam collect)")
     return OracleWindows(w.rows, w._s, w._a, history, w.horizon, TokenTeacher.target(w._z).numpy())
 
@@ -152,19 +155,33 @@ class OracleKinematics(CurrentKinematics):
     the truth (the body-frame current and every thruster's efficiency at t, the history's extra
     columns of OracleWindows, through a linear map added to d_t) and whose rotation term turns the
     true body-frame current instead of an estimate. The nominal network alone is not told: it stays
-    the baseline every other variant has."""
+    the baseline every other variant has. ``told`` names the parts it is told ("current": the three
+    current columns and the rotation term; "efficiency": the eight efficiencies): E15 and E16 are
+    told one each, the columns of the other zeroed and, without the current, no rotation term."""
 
-    def __init__(self, config: PredictorConfig) -> None:
+    PARTS = {"current": slice(0, 3), "efficiency": slice(3, ORACLE_DIM)}
+
+    def __init__(self, config: PredictorConfig, told: tuple[str, ...] = ("current", "efficiency")) -> None:
         super().__init__(config)
+        unknown = set(told) - set(self.PARTS)
+        if unknown or not told:
+            raise ValueError(f"OracleKinematics: told {sorted(told)}; the parts are {sorted(self.PARTS)}")
+        self.told = tuple(told)
+        mask = torch.zeros(ORACLE_DIM)
+        for part in told:
+            mask[self.PARTS[part]] = 1.0
+        self.register_buffer("told_mask", mask, persistent=False)  # E12 checkpoints load as before
         self.oracle_head = torch.nn.Linear(ORACLE_DIM, config.token_dim)
         torch.nn.init.zeros_(self.oracle_head.weight)
         torch.nn.init.zeros_(self.oracle_head.bias)
 
     def encode(self, history: torch.Tensor) -> torch.Tensor:
-        return super().encode(history[..., :-ORACLE_DIM]) + self.oracle_head(history[:, -1, -ORACLE_DIM:])
+        truth = history[:, -1, -ORACLE_DIM:] * self.told_mask
+        return super().encode(history[..., :-ORACLE_DIM]) + self.oracle_head(truth)
 
     def current_b(self, history: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
-        return (history[:, -1, -ORACLE_DIM:-ORACLE_DIM + 2] * _CURRENT_SCALE).expand(d.shape[0], -1)
+        c = (history[:, -1, -ORACLE_DIM:-ORACLE_DIM + 2] * _CURRENT_SCALE).expand(d.shape[0], -1)
+        return c if "current" in self.told else torch.zeros_like(c)
 
 
 class AuxToken(CurrentKinematics):
@@ -258,7 +275,9 @@ def windows(name: str, es: EpisodeSet, history: int = L.HISTORY) -> Windows:
 def variant_model(name: str, config: PredictorConfig) -> Predictor:
     if name in AUX:
         return AuxToken(config, AUX[name])
-    return (OracleKinematics if name in ORACLE else CurrentKinematics if name in KINEMATIC_CURRENT else Predictor)(config)
+    if name in ORACLE:
+        return OracleKinematics(config, ORACLE[name])
+    return (CurrentKinematics if name in KINEMATIC_CURRENT else Predictor)(config)
 
 
 def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epos_weight: float, dropout: float,

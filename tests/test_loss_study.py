@@ -165,6 +165,40 @@ def test_the_oracle_reads_each_rows_truth_and_turns_the_true_current():
     assert torch.allclose(nominal[..., :2], torch.zeros(2, L.H, 2), atol=1e-7)
 
 
+def test_a_split_oracle_is_told_only_its_part():
+    """E15 is told the current alone, E16 the efficiencies alone: the other part's columns change
+    nothing it predicts, and without the current there is no rotation term."""
+    from export.loss_study import ORACLE, ORACLE_DIM, OracleKinematics, variant_model
+
+    cfg = PredictorConfig(state_dim=S, width=8, token_dim=4)
+    with pytest.raises(ValueError, match="the parts are"):
+        OracleKinematics(cfg, ("heading",))
+    assert ORACLE["E12"] == ("current", "efficiency")
+    torch.manual_seed(0)
+    state, actions = torch.zeros(1, S), torch.randn(3, L.H, L.COMMAND_DIM) * 0.3
+    hist = torch.randn(1, L.HISTORY, S + L.COMMAND_DIM + ORACLE_DIM) * 0.1
+    cur, eff = hist.clone(), hist.clone()
+    cur[0, -1, -ORACLE_DIM:-ORACLE_DIM + 3] += 1.0  # another current
+    eff[0, -1, -ORACLE_DIM + 3:] -= 0.3  # other efficiencies
+
+    def run(name, h):
+        m = variant_model(name, cfg).eval()
+        torch.manual_seed(1)
+        for p in m.parameters():  # the oracle head starts at zero: give every weight a value
+            torch.nn.init.normal_(p, std=0.2)
+        with torch.no_grad():
+            return m.imagine(state, h, actions)
+
+    for name, same, differs in (("E15", eff, cur), ("E16", cur, eff), ("E12", None, cur)):
+        base = run(name, hist)
+        if same is not None:
+            torch.testing.assert_close(run(name, same), base, rtol=0, atol=0)
+        assert not torch.allclose(run(name, differs), base, atol=1e-4), name
+    e16 = variant_model("E16", cfg)
+    assert torch.equal(e16.current_b(hist, torch.zeros(1, 4)), torch.zeros(1, 2))
+    assert "told_mask" not in e16.state_dict()  # an E12 checkpoint from before the split still loads
+
+
 def test_the_taught_token_reads_only_the_history_and_regresses_the_truth():
     """E13/E14: the network sees the history's own columns (the truth columns change nothing it
     predicts); its auxiliary loss is the head's error against the last row's truth."""
