@@ -65,8 +65,10 @@ ORACLE = {"E12": ("current", "efficiency"), "E15": ("current",), "E16": ("effici
 VARIANTS["E13"] = VARIANTS["E14"] = (1.0, 0.0, 0.1)
 #: E13, E14: the token taught the truth in training only (AuxToken: a head on d_t regresses it); E14
 #: also turns the head's current with the yaw, as E9. The run-time inputs are the shipped ones.
-AUX = {"E13": False, "E14": True}
-AUX_WEIGHT = 1.0
+VARIANTS["E17"] = VARIANTS["E18"] = (1.0, 0.0, 0.1)
+#: E17, E18: E13 with the teaching weighted 4 and 0.25 (the shipped recipe's teach_token is E13's 1).
+AUX = {"E13": False, "E14": True, "E17": False, "E18": False}
+AUX_WEIGHT = {"E17": 4.0, "E18": 0.25}  # the teaching's weight beside the prediction loss; 1 otherwise
 TRUTH_WINDOWS = set(ORACLE) | set(AUX)  # the variants whose windows carry the truth columns (OracleWindows)
 _CURRENT_SCALE = 0.1  # ĉ_b's head outputs in units of 0.1 m/s: play's currents are 0–0.15 m/s
 _YAW_RATE = L.StateLayout.angular_rate.stop - 1
@@ -187,8 +189,8 @@ class OracleKinematics(CurrentKinematics):
 class AuxToken(CurrentKinematics):
     """E13/E14: the shipped network (E14: with E9's rotation term) whose token is taught, in training
     only, what E12 is told: a linear head on d_t regresses the truth of OracleWindows' extra columns
-    (the body-frame current / 0.1 and the thruster efficiencies − 1), weighted AUX_WEIGHT beside the
-    prediction loss. The network reads only the history's own columns, so at run time it needs what
+    (the body-frame current / 0.1 and the thruster efficiencies − 1), weighted beside the prediction
+    loss (AUX_WEIGHT: 1 for E13 and E14). The network reads only the history's own columns, so at run time it needs what
     the shipped one does; the head is not part of the prediction unless ``kinematic`` (its current
     then turns with the yaw, as E9's estimate)."""
 
@@ -297,7 +299,7 @@ def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epo
 
     def loss(idx, step):
         b = w.take(idx)
-        aux = AUX_WEIGHT * model.aux_loss(_t(b.history)) if name in AUX else 0.0
+        aux = AUX_WEIGHT.get(name, 1.0) * model.aux_loss(_t(b.history)) if name in AUX else 0.0
         if step < warm:
             return ms(model, b, residual=False) + aux
         return ms(model, b) + cfg.nominal_weight * ms(model, b, residual=False) + aux
