@@ -190,9 +190,9 @@ class AuxToken(CurrentKinematics):
     """E13/E14: the shipped network (E14: with E9's rotation term) whose token is taught, in training
     only, what E12 is told: a linear head on d_t regresses the truth of OracleWindows' extra columns
     (the body-frame current / 0.1 and the thruster efficiencies − 1), weighted beside the prediction
-    loss (AUX_WEIGHT: 1 for E13 and E14). The network reads only the history's own columns, so at run time it needs what
-    the shipped one does; the head is not part of the prediction unless ``kinematic`` (its current
-    then turns with the yaw, as E9's estimate)."""
+    loss (AUX_WEIGHT: 1 for E13 and E14). The network reads only the history's own columns, so at
+    run time it needs what the shipped one does; the head is not part of the prediction unless
+    ``kinematic`` (its current then turns with the yaw, as E9's estimate)."""
 
     def __init__(self, config: PredictorConfig, kinematic: bool = False) -> None:
         super().__init__(config)
