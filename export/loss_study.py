@@ -65,10 +65,11 @@ ORACLE = {"E12": ("current", "efficiency"), "E15": ("current",), "E16": ("effici
 VARIANTS["E13"] = VARIANTS["E14"] = (1.0, 0.0, 0.1)
 #: E13, E14: the token taught the truth in training only (AuxToken: a head on d_t regresses it); E14
 #: also turns the head's current with the yaw, as E9. The run-time inputs are the shipped ones.
-VARIANTS["E17"] = VARIANTS["E18"] = (1.0, 0.0, 0.1)
-#: E17, E18: E13 with the teaching weighted 4 and 0.25 (the shipped recipe's teach_token is E13's 1).
-AUX = {"E13": False, "E14": True, "E17": False, "E18": False}
-AUX_WEIGHT = {"E17": 4.0, "E18": 0.25}  # the teaching's weight beside the prediction loss; 1 otherwise
+VARIANTS["E17"] = VARIANTS["E18"] = VARIANTS["E19"] = VARIANTS["E20"] = (1.0, 0.0, 0.1)
+#: E17–E20: E13 with the teaching weighted 4, 0.25, 16 and 64 (the shipped recipe's teach_token is
+#: E13's 1).
+AUX = {"E13": False, "E14": True, "E17": False, "E18": False, "E19": False, "E20": False}
+AUX_WEIGHT = {"E17": 4.0, "E18": 0.25, "E19": 16.0, "E20": 64.0}  # beside the prediction loss; 1 otherwise
 TRUTH_WINDOWS = set(ORACLE) | set(AUX)  # the variants whose windows carry the truth columns (OracleWindows)
 _CURRENT_SCALE = 0.1  # ĉ_b's head outputs in units of 0.1 m/s: play's currents are 0–0.15 m/s
 _YAW_RATE = L.StateLayout.angular_rate.stop - 1
