@@ -214,26 +214,33 @@ class AuxToken(CurrentKinematics):
         return ((self.aux_head(self.encode(history)) - history[:, -1, -ORACLE_DIM:]) ** 2).mean()
 
 
+def per_window(w: Windows, fn, chunk: int = 2048) -> np.ndarray:
+    """fn(history batch) → [b, …] over every window of ``w``, in chunks, without grad and without
+    building the whole [N, history, columns] array at once."""
+    with torch.no_grad():
+        return np.concatenate([fn(torch.as_tensor(w.take(slice(i, i + chunk)).history)).numpy()
+                               for i in range(0, len(w), chunk)])
+
+
 def taught_truth_scores(model: AuxToken, w: OracleWindows, strong_m_s: float = 0.05) -> dict:
     """How exactly a taught token (E13/E14) knows each part of the disturbance, on windows that carry
     the truth (OracleWindows): the horizontal body-frame current as a vector (RMSE against the RMS of
     the current itself, i.e. against a head that says "no current"), its direction where the current
     is at least ``strong_m_s`` (median angle), and each thruster's efficiency (R² against the mean
     efficiency, the head that knows nothing)."""
-    with torch.no_grad():
-        z_hat = np.concatenate([model.aux_head(model.encode(torch.as_tensor(w.take(slice(i, i + 2048)).history))).numpy()
-                                for i in range(0, len(w), 2048)])
-    z = w.history[:, -1, -ORACLE_DIM:]
+    zz = per_window(w, lambda h: torch.cat([model.aux_head(model.encode(h)), h[:, -1, -ORACLE_DIM:]], dim=1))
+    z_hat, z = zz[:, :ORACLE_DIM], zz[:, ORACLE_DIM:]
     c_hat, c = z_hat[:, :2] * _CURRENT_SCALE, z[:, :2] * _CURRENT_SCALE
     strong = np.linalg.norm(c, axis=1) >= strong_m_s
     cos = (c_hat * c).sum(1) / np.maximum(np.linalg.norm(c_hat, axis=1) * np.linalg.norm(c, axis=1), 1e-12)
+    angle_deg = np.degrees(np.arccos(np.clip(cos[strong], -1, 1)))
     eff_hat, eff = z_hat[:, 3:], z[:, 3:]  # efficiency − 1, per thruster
     r2 = 1.0 - ((eff_hat - eff) ** 2).mean(0) / np.maximum(eff.var(0), 1e-12)
     return {"current_rmse_m_s": float(np.sqrt(((c_hat - c) ** 2).sum(1).mean())),
             "current_rms_m_s": float(np.sqrt((c ** 2).sum(1).mean())),
             "strong_windows": int(strong.sum()),
-            "direction_error_median_deg": float(np.degrees(np.median(np.arccos(np.clip(cos[strong], -1, 1))))),
-            "direction_error_p90_deg": float(np.degrees(np.quantile(np.arccos(np.clip(cos[strong], -1, 1)), 0.9))),
+            "direction_error_median_deg": float(np.median(angle_deg)),
+            "direction_error_p90_deg": float(np.quantile(angle_deg, 0.9)),
             "efficiency_rmse": [float(x) for x in np.sqrt(((eff_hat - eff) ** 2).mean(0))],
             "efficiency_std": [float(x) for x in eff.std(0)],
             "efficiency_r2": [float(x) for x in r2]}
@@ -510,10 +517,7 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
                "rmse_at_k_nom": [rmse(nv[:, k], true[:, k]) for k in (0, 4, 9, 14, 19)]}
     res = {"name": name, **source, "breakdown": out, "floors": floors, "horizon": horizon}
     if isinstance(model, CurrentKinematics) and not isinstance(model, OracleKinematics):  # how well d_t knows the current: |ĉ_b| against |c|
-        with torch.no_grad():
-            c_hat = np.concatenate([np.linalg.norm(model.current_estimate(
-                torch.as_tensor(hw.take(slice(i, i + 2048)).history)).numpy(), axis=1)
-                for i in range(0, len(hw), 2048)])
+        c_hat = np.linalg.norm(per_window(hw, model.current_estimate), axis=1)
         res["current_estimate"] = {"corr_abs": float(np.corrcoef(c_hat, cur)[0, 1]),
                                    "mean_abs_hat_m_s": float(c_hat.mean()), "mean_abs_true_m_s": float(cur.mean()),
                                    **{f"{what} |current| {lo:.2f}-{hi:.2f}": float(f(x[(cur >= lo) & (cur < hi)]))
