@@ -70,6 +70,12 @@ VARIANTS["E17"] = VARIANTS["E18"] = VARIANTS["E19"] = VARIANTS["E20"] = (1.0, 0.
 #: E13's 1).
 AUX = {"E13": False, "E14": True, "E17": False, "E18": False, "E19": False, "E20": False}
 AUX_WEIGHT = {"E17": 4.0, "E18": 0.25, "E19": 16.0, "E20": 64.0}  # beside the prediction loss; 1 otherwise
+VARIANTS["E21"] = VARIANTS["E22"] = (1.0, 0.0, 0.1)
+#: E21, E22: E19 (taught at weight 16) on E10's and E11's longer histories (4.8 s, 9.6 s): does more
+#: history give the taught token the rest of the current?
+AUX.update({"E21": False, "E22": False})
+AUX_WEIGHT.update({"E21": 16.0, "E22": 16.0})
+HISTORY_STEPS.update({"E21": 48, "E22": 96})
 TRUTH_WINDOWS = set(ORACLE) | set(AUX)  # the variants whose windows carry the truth columns (OracleWindows)
 _CURRENT_SCALE = 0.1  # ĉ_b's head outputs in units of 0.1 m/s: play's currents are 0–0.15 m/s
 _YAW_RATE = L.StateLayout.angular_rate.stop - 1
@@ -329,22 +335,30 @@ def same_rows(w: Windows, history: int) -> Windows:
     """The windows at the same rows t with a different history length (≤ the one they were made with)."""
     if history > w.n_history:
         raise ValueError(f"same_rows: {history} history steps from windows made with {w.n_history}")
+    if isinstance(w, OracleWindows):  # the truth columns stay: a taught or told reference reads them
+        return OracleWindows(w.rows, w._s, w._a, history, w.horizon, w._truth)
     return Windows(w.rows, w._s, w._a, history, w.horizon)
 
 
-def _reference_report(path: Path, held_w: Windows, tr_w: Windows) -> dict:
-    """An E0-recipe predictor saved at ``path``, on the rows of held_w with its own 16-step history."""
-    ref = _build("E0")
+def _reference_report(path: Path, held_w: Windows, tr_w: Windows, variant: str = "E0") -> dict:
+    """A 16-step predictor of ``variant``'s network saved at ``path``, on the rows of held_w with its
+    own 16-step history (a taught or told variant's windows carry the truth columns it reads)."""
+    if variant in HISTORY_STEPS:
+        raise ValueError(f"reference variant {variant}: its history is {HISTORY_STEPS[variant]} steps, not 16")
+    if (variant in TRUTH_WINDOWS) != isinstance(held_w, OracleWindows):
+        raise ValueError(f"reference variant {variant} and these windows differ in the truth columns")
+    ref = _build(variant)
     ref.load_state_dict(torch.load(path))
     r = predictor_report(ref.eval(), same_rows(held_w, L.HISTORY), tr_w)
-    return {"path": str(path), "rmse_predictor": r["all"]["predictor"]["velocity_rmse_2s_m_s"],
+    return {"path": str(path), "variant": variant, "rmse_predictor": r["all"]["predictor"]["velocity_rmse_2s_m_s"],
             "rmse_nominal_only": r["all"]["nominal_only"]["velocity_rmse_2s_m_s"],
             "ratio": r["ratio_to_best_baseline"], "pulse_median_m": r["pulse_end_position_error_m"]["median"]}
 
 
-def cmd_train(name: str, steps: int, reference: Path | None = None) -> None:
-    """reference: a 16-step predictor (E0's .pt) to score on the same held-out rows, for a variant
-    with a longer history (whose windows start later in each episode)."""
+def cmd_train(name: str, steps: int, reference: Path | None = None, reference_variant: str = "E0") -> None:
+    """reference: a 16-step predictor (the .pt of ``reference_variant``, E0 unless named) to score on
+    the same held-out rows, for a variant with a longer history (whose windows start later in each
+    episode)."""
     vw, ew, dr = VARIANTS[name]
     hist = HISTORY_STEPS.get(name, L.HISTORY)
     cfg = TrainConfig(steps=steps, progress=False)
@@ -369,7 +383,7 @@ def cmd_train(name: str, steps: int, reference: Path | None = None) -> None:
            "small_rmse_nominal": r["small_commands"]["nominal_only"]["velocity_rmse_2s_m_s"],
            "report": r}
     if reference is not None:
-        res["reference_same_rows"] = _reference_report(reference, held_w, tr_w)
+        res["reference_same_rows"] = _reference_report(reference, held_w, tr_w, reference_variant)
     (OUT / f"{name}.json").write_text(json.dumps(json_finite(res), indent=1))
     print(json.dumps({k: v for k, v in json_finite(res).items() if k != "report"}, indent=1))
 
@@ -565,13 +579,18 @@ def main() -> None:
     p.add_argument("--checkpoint", type=Path, default=None,
                    help="breakdown: a training checkpoint's 19-dim predictor instead of the variant's .pt")
     p.add_argument("--reference", type=Path, default=None,
-                   help="train: an E0 .pt to score on the same held-out rows (for E10/E11's longer history)")
+                   help="train: a 16-step variant's .pt to score on the same held-out rows (for E10, E11, "
+                        "E21, E22's longer history)")
+    p.add_argument("--reference-variant", default="E0",
+                   help="the variant whose network --reference holds (default E0; E19 for E21 and E22)")
     a = p.parse_args()
     if a.name not in VARIANTS and not (a.cmd == "breakdown" and a.checkpoint is not None):
         p.error(f"argument name: invalid choice: {a.name!r} (choose from {', '.join(sorted(VARIANTS))})")
     OUT, DATA = a.out, a.data
     OUT.mkdir(parents=True, exist_ok=True)
-    {"train": lambda: cmd_train(a.name, a.steps, a.reference), "breakdown": lambda: cmd_breakdown(a.name, a.checkpoint),
+    if a.reference_variant not in VARIANTS:
+        p.error(f"--reference-variant: {a.reference_variant!r} is not a variant")
+    {"train": lambda: cmd_train(a.name, a.steps, a.reference, a.reference_variant), "breakdown": lambda: cmd_breakdown(a.name, a.checkpoint),
      "fit": lambda: cmd_fit(a.name)}[a.cmd]()
 
 

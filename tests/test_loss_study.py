@@ -71,6 +71,46 @@ def test_a_longer_history_variant_is_scored_on_the_same_rows_as_the_16_step_refe
         same_rows(short, 48)
 
 
+def test_same_rows_keeps_the_truth_columns_a_taught_reference_reads():
+    """E21/E22 (E19 on 48 / 96 steps) are scored beside E19 on the same rows: its 16-step history
+    must still carry the truth columns, or AuxToken would cut the history's own columns instead."""
+    from export.dataset import synthetic_episodes
+    from export.loss_study import ORACLE_DIM, OracleWindows, same_rows
+
+    es = synthetic_episodes(n=3, steps=120, seed=1)
+    long = make_oracle_windows(es, 48)
+    short = same_rows(long, L.HISTORY)
+    assert isinstance(short, OracleWindows)
+    assert short.history.shape[-1] == S + L.COMMAND_DIM + ORACLE_DIM
+    np.testing.assert_array_equal(short.history, long.history[:, -L.HISTORY:])
+    np.testing.assert_array_equal(short.take(np.arange(5)).history[..., -ORACLE_DIM:],
+                                  long.take(np.arange(5)).history[:, -L.HISTORY:, -ORACLE_DIM:])
+
+
+def make_oracle_windows(es, history):
+    """OracleWindows over synthetic episodes, with a made-up truth that varies by row."""
+    from export.dataset import make_windows
+    from export.loss_study import ORACLE_DIM, OracleWindows
+
+    w = make_windows(es, history=history)
+    truth = np.arange(len(w._s) * ORACLE_DIM, dtype=np.float32).reshape(len(w._s), ORACLE_DIM)
+    return OracleWindows(w.rows, w._s, w._a, history, w.horizon, truth)
+
+
+def test_a_reference_must_match_the_windows_truth_columns(tmp_path):
+    from export.dataset import make_windows, synthetic_episodes
+    from export.loss_study import _reference_report
+
+    es = synthetic_episodes(n=3, steps=120, seed=1)
+    plain, told = make_windows(es, history=48), make_oracle_windows(es, 48)
+    with pytest.raises(ValueError, match="truth columns"):
+        _reference_report(tmp_path / "E19.pt", plain, plain, "E19")
+    with pytest.raises(ValueError, match="truth columns"):
+        _reference_report(tmp_path / "E0.pt", told, told, "E0")
+    with pytest.raises(ValueError, match="48 steps, not 16"):
+        _reference_report(tmp_path / "E21.pt", told, told, "E21")
+
+
 def test_dvl_reads_its_mount_point_not_the_centre_of_mass():
     """The floors' reference (dvl_expected_reading) is what the SITL's DVL reads without noise: v + ω × r
     at sim.model.dvl_offset_m, on a hull that rolls, pitches and yaws."""
