@@ -68,14 +68,13 @@ VARIANTS["E13"] = VARIANTS["E14"] = (1.0, 0.0, 0.1)
 VARIANTS["E17"] = VARIANTS["E18"] = VARIANTS["E19"] = VARIANTS["E20"] = (1.0, 0.0, 0.1)
 #: E17–E20: E13 with the teaching weighted 4, 0.25, 16 and 64 (the shipped recipe's teach_token is
 #: E13's 1).
-AUX = {"E13": False, "E14": True, "E17": False, "E18": False, "E19": False, "E20": False}
-AUX_WEIGHT = {"E17": 4.0, "E18": 0.25, "E19": 16.0, "E20": 64.0}  # beside the prediction loss; 1 otherwise
 VARIANTS["E21"] = VARIANTS["E22"] = (1.0, 0.0, 0.1)
 #: E21, E22: E19 (taught at weight 16) on E10's and E11's longer histories (4.8 s, 9.6 s): does more
 #: history give the taught token the rest of the current?
-AUX.update({"E21": False, "E22": False})
-AUX_WEIGHT.update({"E21": 16.0, "E22": 16.0})
 HISTORY_STEPS.update({"E21": 48, "E22": 96})
+AUX = {"E13": False, "E14": True, "E17": False, "E18": False, "E19": False, "E20": False, "E21": False, "E22": False}
+#: The teaching's weight beside the prediction loss; 1 for the others of AUX (E13, E14).
+AUX_WEIGHT = {"E17": 4.0, "E18": 0.25, "E19": 16.0, "E20": 64.0, "E21": 16.0, "E22": 16.0}
 TRUTH_WINDOWS = set(ORACLE) | set(AUX)  # the variants whose windows carry the truth columns (OracleWindows)
 _CURRENT_SCALE = 0.1  # ĉ_b's head outputs in units of 0.1 m/s: play's currents are 0–0.15 m/s
 _YAW_RATE = L.StateLayout.angular_rate.stop - 1
@@ -335,9 +334,9 @@ def same_rows(w: Windows, history: int) -> Windows:
     """The windows at the same rows t with a different history length (≤ the one they were made with)."""
     if history > w.n_history:
         raise ValueError(f"same_rows: {history} history steps from windows made with {w.n_history}")
-    if isinstance(w, OracleWindows):  # the truth columns stay: a taught or told reference reads them
-        return OracleWindows(w.rows, w._s, w._a, history, w.horizon, w._truth)
-    return Windows(w.rows, w._s, w._a, history, w.horizon)
+    out = w.take(slice(None))  # a fresh window set of w's own kind: OracleWindows keep the truth columns
+    out.n_history = history
+    return out
 
 
 def _reference_report(path: Path, held_w: Windows, tr_w: Windows, variant: str = "E0") -> dict:
@@ -581,15 +580,13 @@ def main() -> None:
     p.add_argument("--reference", type=Path, default=None,
                    help="train: a 16-step variant's .pt to score on the same held-out rows (for E10, E11, "
                         "E21, E22's longer history)")
-    p.add_argument("--reference-variant", default="E0",
+    p.add_argument("--reference-variant", default="E0", choices=sorted(VARIANTS), metavar="VARIANT",
                    help="the variant whose network --reference holds (default E0; E19 for E21 and E22)")
     a = p.parse_args()
     if a.name not in VARIANTS and not (a.cmd == "breakdown" and a.checkpoint is not None):
         p.error(f"argument name: invalid choice: {a.name!r} (choose from {', '.join(sorted(VARIANTS))})")
     OUT, DATA = a.out, a.data
     OUT.mkdir(parents=True, exist_ok=True)
-    if a.reference_variant not in VARIANTS:
-        p.error(f"--reference-variant: {a.reference_variant!r} is not a variant")
     {"train": lambda: cmd_train(a.name, a.steps, a.reference, a.reference_variant), "breakdown": lambda: cmd_breakdown(a.name, a.checkpoint),
      "fit": lambda: cmd_fit(a.name)}[a.cmd]()
 
