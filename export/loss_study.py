@@ -18,7 +18,9 @@ E9 adds that turning as kinematics (``CurrentKinematics``); its breakdown says h
 knows the current (|ĉ_b| against the episode's |c|). E12 is an oracle: its token is told the true
 body-frame current and thruster efficiencies (``OracleKinematics``; the collection's
 ``truth_current_body_m_s``), so it bounds what any disturbance token can give; E15 is told the current
-alone and E16 the efficiencies alone. ``fit`` compares 20,000 training
+alone and E16 the efficiencies alone. The floors also say how much of v_t's own noise each predicted step carries (``start_noise``)
+and how much of it a linear filter of the history could take out (``start_noise_filter``); E23
+starts from v_t so filtered (``AnchoredAux``). ``fit`` compares 20,000 training
 windows with 20,000 held-out ones. Defaults: data/aquawam-v1b (the shipped
 bundle's), runs/loss_study.
 Results of 2026-12-15: models/README.md.
@@ -72,9 +74,14 @@ VARIANTS["E21"] = VARIANTS["E22"] = (1.0, 0.0, 0.1)
 #: E21, E22: E19 (taught at weight 16) on E10's and E11's longer histories (4.8 s, 9.6 s): does more
 #: history give the taught token the rest of the current?
 HISTORY_STEPS.update({"E21": 48, "E22": 96})
-AUX = {"E13": False, "E14": True, "E17": False, "E18": False, "E19": False, "E20": False, "E21": False, "E22": False}
+VARIANTS["E23"] = (1.0, 0.0, 0.1)
+#: E23: E19 whose predicted velocity starts from a denoised present one (AnchoredAux): the DVL's noise
+#: in v_t is carried through the whole horizon otherwise (dvl_floors' ``start_noise``).
+ANCHORED = {"E23"}
+AUX = {"E13": False, "E14": True, "E17": False, "E18": False, "E19": False, "E20": False, "E21": False, "E22": False,
+       "E23": False}
 #: The teaching's weight beside the prediction loss; 1 for the others of AUX (E13, E14).
-AUX_WEIGHT = {"E17": 4.0, "E18": 0.25, "E19": 16.0, "E20": 64.0, "E21": 16.0, "E22": 16.0}
+AUX_WEIGHT = {"E17": 4.0, "E18": 0.25, "E19": 16.0, "E20": 64.0, "E21": 16.0, "E22": 16.0, "E23": 16.0}
 TRUTH_WINDOWS = set(ORACLE) | set(AUX)  # the variants whose windows carry the truth columns (OracleWindows)
 _CURRENT_SCALE = 0.1  # ĉ_b's head outputs in units of 0.1 m/s: play's currents are 0–0.15 m/s
 _YAW_RATE = L.StateLayout.angular_rate.stop - 1
@@ -219,6 +226,58 @@ class AuxToken(CurrentKinematics):
         return ((self.aux_head(self.encode(history)) - history[:, -1, -ORACLE_DIM:]) ** 2).mean()
 
 
+#: The channels of each row that AnchoredAux's filter reads: body velocity, angular rate, acceleration.
+_ANCHOR_IN = slice(L.StateLayout.velocity.start, L.StateLayout.accel.stop)
+
+
+class AnchoredAux(AuxToken):
+    """E23: a taught token (AuxToken) whose predictor starts its velocity from a denoised v_t. The DVL
+    reads v_t with 3 mm/s of white noise, and ŝ = s_t + offset carries that noise into every predicted
+    step (slope 0.96–0.98 at the first step, dvl_floors' ``start_noise``), which no network of the
+    state alone can take out. Here a linear filter of the raw SI velocity, angular rate and
+    acceleration of the 16 history rows and of s_t (a fixed-gain estimator, as a steady-state Kalman
+    filter of DVL and IMU is) gives a correction c_t [3] m/s; the first call's velocity is shifted by
+    it, so every later call starts from the shifted chain. The filter is taught before training, by
+    least squares against the truth (fit_start_noise_filter, the best such filter), and then fixed:
+    at run time it reads only the history's own columns. (Learned through the prediction loss from
+    zero instead, it learned no denoising and slowed the whole training: models/README.md.) The
+    nominal network alone reads no history and gets no correction, as it gets no token."""
+
+    def __init__(self, config: PredictorConfig) -> None:
+        super().__init__(config)
+        n = _ANCHOR_IN.stop - _ANCHOR_IN.start
+        self.anchor = torch.nn.Linear((config.history + 1) * n, 3)
+        torch.nn.init.zeros_(self.anchor.weight)
+        torch.nn.init.zeros_(self.anchor.bias)
+        self.anchor.requires_grad_(False)
+
+    def set_filter(self, theta: np.ndarray) -> None:
+        """theta [(history + 1)·9 + 1, 3]: fit_start_noise_filter's map from the rows to v_t's noise; c_t is minus that."""
+        with torch.no_grad():
+            self.anchor.weight.copy_(torch.as_tensor(-theta[:-1].T, dtype=torch.float32))
+            self.anchor.bias.copy_(torch.as_tensor(-theta[-1], dtype=torch.float32))
+
+    def velocity_correction(self, state: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
+        """c_t [B, 3] m/s from the history's own columns (not the truth) and the present state."""
+        rows = torch.cat([history[..., _ANCHOR_IN], state[:, None, _ANCHOR_IN]], dim=1)  # [B, 17, 9]
+        return self.anchor(rows.flatten(1))
+
+    def imagine(self, state, history, actions, residual: bool = True):
+        if not residual:
+            return super().imagine(state, history, actions, residual=False)
+        B, k = actions.shape[0], self.config.k
+        d = self.encode(history).expand(B, -1)
+        c = self.velocity_correction(state[:1] if history.shape[0] == 1 else state, history).expand(B, -1)
+        s, out = state.expand(B, -1), []
+        for i in range(self.config.calls):
+            chunk = self.step(s, actions[:, i * k : (i + 1) * k], d, residual)
+            if i == 0:
+                chunk = torch.cat([chunk[..., _VEL] + c[:, None], chunk[..., _VEL.stop :]], dim=-1)
+            out.append(chunk)
+            s = chunk[:, -1]
+        return torch.cat(out, dim=1)
+
+
 def per_window(w: Windows, fn, chunk: int = 2048) -> np.ndarray:
     """fn(history batch) → [b, …] over every window of ``w``, in chunks, without grad and without
     building the whole [N, history, columns] array at once."""
@@ -288,6 +347,8 @@ def windows(name: str, es: EpisodeSet, history: int = L.HISTORY) -> Windows:
 
 
 def variant_model(name: str, config: PredictorConfig) -> Predictor:
+    if name in ANCHORED:
+        return AnchoredAux(config)
     if name in AUX:
         return AuxToken(config, AUX[name])
     if name in ORACLE:
@@ -306,6 +367,8 @@ def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epo
                              encoder_dropout=encoder_dropout)
     model = variant_model(name, config)
     model.set_normalization(NormStats.from_episodes(es))
+    if isinstance(model, AnchoredAux):  # its filter is taught by least squares against the truth, then fixed
+        model.set_filter(fit_start_noise_filter(w, _truth_velocity(es)))
     scale = end_position_scale(w) if epos_weight else None
     ms = make_loss(vel_weight, epos_weight, scale)
     warm = int(cfg.nominal_warmup * cfg.steps)
@@ -448,7 +511,17 @@ def dvl_floors(hw: Windows, truth_v: np.ndarray, pv: np.ndarray, nv: np.ndarray,
         epe = end_position_error(pred[grasp], ref[grasp])
         return {"rmse": rmse(pred, ref), "epe_med_grasp": float(np.median(epe)) if len(epe) else None}
 
+    n_t = hw.state[:, _VEL] - clean[hw.rows]  # the DVL's noise in the present reading v_t [N, 3]
+
+    def slopes(pred: np.ndarray) -> list[float]:  # how much of n_t each step's error carries (1: all of it)
+        e = pred - fut_c
+        return [float((e[:, k] * n_t).sum() / max(float((n_t ** 2).sum()), 1e-30)) for k in (0, 4, 9, hw.horizon - 1)]
+
     return {"dvl_offset_m": offset_m.tolist(),
+            "start_noise": {"rms_m_s": rmse(n_t, np.zeros_like(n_t)), "at_steps": [1, 5, 10, hw.horizon],
+                            "slope_predictor": slopes(pv), "slope_nominal": slopes(nv),
+                            # the predictor with v_t's noise taken off every step: what knowing v_t exactly gives at most
+                            "predictor_noise_removed": scored(pv - n_t[:, None], meas_fut)},
             "dvl_noise_rms_m_s": rmse(meas_fut, fut_c),
             "dvl_minus_com_velocity_rms_m_s": rmse(meas_fut, fut_t),
             "oracle_from_measured_vt": scored(oracle, meas_fut),
@@ -456,6 +529,43 @@ def dvl_floors(hw: Windows, truth_v: np.ndarray, pv: np.ndarray, nv: np.ndarray,
             "predictor_vs_clean": scored(pv, fut_c),
             "nominal_vs_clean": scored(nv, fut_c),
             "predictor_vs_com_truth": scored(pv, fut_t)}
+
+
+def _noise_rows(w: Windows, truth_v: np.ndarray, offset_m: np.ndarray | None = None):
+    """(what AnchoredAux's filter reads, and a constant [N, (history + 1)·9 + 1]; v_t's noise [N, 3]):
+    the velocity, angular rate and acceleration of the history rows and of s_t; the reading minus
+    its noise-free value (dvl_expected_reading)."""
+    offset_m = dvl_offset() if offset_m is None else np.asarray(offset_m, float)
+    clean = dvl_expected_reading(truth_v, w._s[:, L.StateLayout.angular_rate], offset_m)
+    rows = w._s[w._span(-w.n_history, 1)][..., _ANCHOR_IN].reshape(len(w), -1)
+    return (np.concatenate([rows, np.ones((len(w), 1))], axis=1).astype(np.float64),
+            (w.state[:, _VEL] - clean[w.rows]).astype(np.float64))
+
+
+def fit_start_noise_filter(w: Windows, truth_v: np.ndarray, ridge: float = 1e-8,
+                           offset_m: np.ndarray | None = None) -> np.ndarray:
+    """theta [(history + 1)·9 + 1, 3]: the ridge least-squares map from _noise_rows' rows to v_t's noise, on ``w``."""
+    x, y = _noise_rows(w, truth_v, offset_m)
+    return np.linalg.solve(x.T @ x + ridge * len(x) * np.eye(x.shape[1]), x.T @ y)
+
+
+def start_noise_filter(train_w: Windows, train_truth_v: np.ndarray, held_w: Windows, held_truth_v: np.ndarray,
+                       ridge: float = 1e-8, offset_m: np.ndarray | None = None) -> dict:
+    """How far a linear filter can take the DVL's noise out of v_t: fit_start_noise_filter on
+    ``train_w`` (with the truth), scored on ``held_w``: the noise's RMS before and after, m/s."""
+    theta = fit_start_noise_filter(train_w, train_truth_v, ridge, offset_m)
+    xh, yh = _noise_rows(held_w, held_truth_v, offset_m)
+    return {"rms_m_s": rmse(yh, np.zeros_like(yh)), "after_linear_filter_rms_m_s": rmse(yh - xh @ theta, np.zeros_like(yh)),
+            "train_windows": len(train_w), "held_windows": len(held_w)}
+
+
+def _truth_velocity(es: EpisodeSet) -> np.ndarray:
+    """The episodes' true body velocity (their .npz's truth_velocity_body_m_s), concatenated as windows index rows."""
+    out = []
+    for e in es.episodes:
+        with np.load(DATA / f"{e.name}.npz") as z:
+            out.append(z["truth_velocity_body_m_s"].astype(np.float32))
+    return np.concatenate(out)
 
 
 def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
@@ -484,12 +594,11 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
     lens = np.array([len(e.states) for e in h19.episodes])
     starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
     ep = np.searchsorted(starts, hw.rows, side="right") - 1
-    meta, truth = [], []
+    meta = []
     for e in h19.episodes:
         with np.load(DATA / f"{e.name}.npz") as z:
             meta.append((e.name.rsplit("_", 1)[0], float(np.linalg.norm(z["current_ned_m_s"])),
                          bool(np.all(z["thruster_efficiency"] == 1.0)), float(z["thruster_efficiency"].min())))
-            truth.append(z["truth_velocity_body_m_s"].astype(np.float32))
     fam = np.array([m[0] for m in meta])[ep]
     cur = np.array([m[1] for m in meta])[ep]
     nomeff = np.array([m[2] for m in meta])[ep]
@@ -520,11 +629,13 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
             v["share_of_pred_sq_err"] = v.pop("sq_err_sum") / float(tot)
 
     # the floors the DVL's noise sets, from the true velocity the episodes store (dvl_floors)
-    tv = np.concatenate(truth)
+    tv = _truth_velocity(h19)
     floors = dvl_floors(hw, tv, pv, nv, grasp)
+    # how much of v_t's noise a linear filter of the history can take out (bounds E23's)
+    floors["start_noise"]["linear_filter"] = start_noise_filter(tr_w, _truth_velocity(train.at_scale(S)), hw, tv)
     # the same floors' end-position medians on Eq. 4's pulse windows alone
     floors["eq4_pulses"] = {k: v["epe_med_grasp"] for k, v in dvl_floors(hw, tv, pv, nv, eq4_pulses(hw)).items()
-                            if isinstance(v, dict)}
+                            if isinstance(v, dict) and "epe_med_grasp" in v}
     # error growth over the horizon
     horizon = {"rmse_at_k_pred": [rmse(pv[:, k], true[:, k]) for k in (0, 4, 9, 14, 19)],
                "rmse_at_k_nom": [rmse(nv[:, k], true[:, k]) for k in (0, 4, 9, 14, 19)]}

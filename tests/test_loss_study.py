@@ -158,6 +158,14 @@ def test_dvl_floors_count_only_the_noise():
     assert f["clean_future_vs_measured"]["rmse"] == pytest.approx(sigma, rel=0.05)
     assert f["oracle_from_measured_vt"]["rmse"] == pytest.approx(np.sqrt(2) * sigma, rel=0.05)
     assert f["predictor_vs_clean"]["rmse"] == pytest.approx(0.0, abs=1e-6)
+    # the start noise: a predictor that outputs the clean future carries none of v_t's noise; perfect
+    # dynamics from the measured v_t carry all of it, and taking it off leaves the future's own noise
+    carried = hw.state[:, None, L.StateLayout.velocity] + (clean - dvl_expected_reading(v, w, r)[hw.rows][:, None])
+    g = dvl_floors(hw, v, carried, clean, np.ones(len(hw), bool), r)["start_noise"]
+    assert f["start_noise"]["rms_m_s"] == pytest.approx(sigma, rel=0.05)
+    assert g["slope_predictor"] == pytest.approx([1.0] * 4, abs=1e-4)
+    assert g["slope_nominal"] == pytest.approx([0.0] * 4, abs=1e-4)
+    assert g["predictor_noise_removed"]["rmse"] == pytest.approx(f["clean_future_vs_measured"]["rmse"], rel=1e-4)
 
 
 def test_the_oracle_reads_each_rows_truth_and_turns_the_true_current():
@@ -292,3 +300,74 @@ def test_taught_truth_scores_a_head_that_knows_nothing_and_one_that_knows_it_all
     seer = taught_truth_scores(m, w)
     assert seer["current_rmse_m_s"] < 1e-7 and seer["direction_error_median_deg"] < 0.1
     assert seer["strong_windows"] > 0 and all(r > 0.999999 for r in seer["efficiency_r2"])
+
+
+def _silent_mlps(m) -> None:
+    """Both MLPs output zero: every predicted step is the state the call starts from."""
+    with torch.no_grad():
+        for mlp in (m.f_nom, m.f_res):
+            mlp[8].weight.zero_()
+            mlp[8].bias.zero_()
+
+
+def test_the_anchored_predictor_is_e19_until_its_filter_learns_and_then_shifts_the_whole_chain():
+    """E23 (AnchoredAux): with its filter at zero it predicts what the taught token's network does;
+    a correction c moves the first call's velocity by c and every later call starts from there; the
+    nominal network alone is never corrected; the filter reads the history's own columns only."""
+    from export.loss_study import ORACLE_DIM, AnchoredAux, AuxToken
+
+    torch.manual_seed(0)
+    cfg = PredictorConfig(state_dim=S, width=8, token_dim=4)
+    m, e19 = AnchoredAux(cfg).eval(), AuxToken(cfg).eval()
+    e19.load_state_dict({k: v for k, v in m.state_dict().items() if not k.startswith("anchor")})
+    hist = torch.randn(3, L.HISTORY, S + L.COMMAND_DIM + ORACLE_DIM)
+    state, actions = torch.randn(3, S), torch.randn(3, L.H, L.COMMAND_DIM)
+    with torch.no_grad():
+        torch.testing.assert_close(m.imagine(state, hist, actions), e19.imagine(state, hist, actions))
+        _silent_mlps(m)
+        c = torch.tensor([0.004, -0.002, 0.001])
+        m.anchor.bias.copy_(c)
+        pred, nom = m.imagine(state, hist, actions), m.imagine(state, hist, actions, residual=False)
+        vel = L.StateLayout.velocity
+        torch.testing.assert_close(pred[..., vel], (state[:, vel] + c)[:, None].expand(-1, L.H, -1))
+        torch.testing.assert_close(nom[..., vel], state[:, None, vel].expand(-1, L.H, -1))
+        m.anchor.weight.normal_()
+        hist2 = hist.clone()
+        hist2[..., -ORACLE_DIM:] = 7.0  # other truth: the same correction
+        torch.testing.assert_close(m.velocity_correction(state, hist2), m.velocity_correction(state, hist))
+        hist2[:, 3, 0] += 1.0  # a past velocity: another correction
+        assert not torch.allclose(m.velocity_correction(state, hist2), m.velocity_correction(state, hist))
+        # one history for a batch of candidates, as a decision has it: one correction for all of them
+        one = m.imagine(state[:1], hist[:1], actions)
+        torch.testing.assert_close(one[1:, :, vel] - one[:1, :, vel], torch.zeros(2, L.H, 3))
+    # the filter is set from fit_start_noise_filter's map to the noise (c_t is minus the noise) and stays fixed
+    theta = np.random.default_rng(2).normal(size=((L.HISTORY + 1) * 9 + 1, 3))
+    m.set_filter(theta)
+    rows = torch.cat([hist[..., :9], state[:, None, :9]], dim=1).flatten(1).double().numpy()
+    want = -(rows @ theta[:-1] + theta[-1])
+    np.testing.assert_allclose(m.velocity_correction(state, hist).detach().numpy(), want, rtol=1e-4, atol=1e-4)
+    assert not any(q.requires_grad for q in m.anchor.parameters())
+
+
+def test_the_linear_start_noise_filter_takes_out_what_the_history_knows():
+    """start_noise_filter: a smooth velocity read with white noise, the IMU's acceleration exact: a
+    filter of 17 rows averages the noise out of the present reading (to about 1/√17 of it)."""
+    from export.dataset import Windows
+    from export.loss_study import dvl_expected_reading, start_noise_filter
+
+    def windows(seed: int, n: int = 3000, sigma: float = 0.003):
+        rng = np.random.default_rng(seed)
+        t = np.arange(n) * L.DT_S
+        v = np.stack([0.1 * np.sin(0.3 * t + seed), 0.05 * np.cos(0.2 * t), 0.02 * np.sin(0.5 * t)], 1)
+        s = np.zeros((n, S), np.float32)
+        s[:, L.StateLayout.velocity] = dvl_expected_reading(v, s[:, L.StateLayout.angular_rate], np.zeros(3))
+        s[:, L.StateLayout.velocity] += rng.normal(0.0, sigma, (n, 3))
+        s[:, L.StateLayout.accel] = np.gradient(v, L.DT_S, axis=0)
+        return Windows(np.arange(L.HISTORY, n - L.H - 1), s, np.zeros((n, L.COMMAND_DIM), np.float32),
+                       L.HISTORY, L.H), v
+
+    (tw, tv), (hw, hv) = windows(0), windows(1)
+    f = start_noise_filter(tw, tv, hw, hv, offset_m=np.zeros(3))
+    assert f["rms_m_s"] == pytest.approx(0.003, rel=0.05)
+    assert f["after_linear_filter_rms_m_s"] < 0.4 * f["rms_m_s"]
+    assert f["train_windows"] == len(tw) and f["held_windows"] == len(hw)
