@@ -40,7 +40,7 @@ import torch
 from aquawam_edge import layout as L
 from aquawam_edge.atomic import json_finite
 from export.dataset import BLIND_KIND, DISTURBANCE_DIM, EpisodeSet, NormStats, Windows, make_windows
-from export.models import Predictor, PredictorConfig
+from export.models import Predictor, PredictorConfig, mlp
 from export.train import (FossenLinear, TokenTeacher, TrainConfig, _fit, _learned_channels, _t, constant_velocity,
                           end_position_error, eq4_pulses, load_checkpoint, predicted_velocity, predictor_report, rmse)
 
@@ -48,6 +48,7 @@ OUT = Path("runs/loss_study")
 DATA = Path("data/aquawam-v1b")
 S = L.VEHICLE.dim
 _VEL = L.StateLayout.velocity
+_THR = L.StateLayout.thrusters
 
 # name: (velocity weight, end-position weight, MLP dropout)
 VARIANTS = {"E0": (1.0, 0.0, 0.1), "E1": (4.0, 0.0, 0.1), "E2": (1.0, 1.0, 0.1), "E3": (4.0, 1.0, 0.1),
@@ -78,10 +79,16 @@ VARIANTS["E23"] = (1.0, 0.0, 0.1)
 #: E23: E19 whose predicted velocity starts from a denoised present one (AnchoredAux): the DVL's noise
 #: in v_t is carried through the whole horizon otherwise (dvl_floors' ``start_noise``).
 ANCHORED = {"E23"}
+VARIANTS["E24"] = VARIANTS["E25"] = (1.0, 0.0, 0.1)
+#: E24, E25: E19 whose MLPs also read the thruster commands of the 3 steps before the last one (the
+#: rotors lag their commands, sim.params ThrusterParams.spinup_tau_s): E24 both MLPs, E25 f_res alone
+#: (PastCommands; the value: whether they read the past commands).
+PAST_COMMANDS = {"E24": True, "E25": False}
 AUX = {"E13": False, "E14": True, "E17": False, "E18": False, "E19": False, "E20": False, "E21": False, "E22": False,
-       "E23": False}
+       "E23": False, "E24": False, "E25": False}
 #: The teaching's weight beside the prediction loss; 1 for the others of AUX (E13, E14).
-AUX_WEIGHT = {"E17": 4.0, "E18": 0.25, "E19": 16.0, "E20": 64.0, "E21": 16.0, "E22": 16.0, "E23": 16.0}
+AUX_WEIGHT = {"E17": 4.0, "E18": 0.25, "E19": 16.0, "E20": 64.0, "E21": 16.0, "E22": 16.0, "E23": 16.0,
+              "E24": 16.0, "E25": 16.0}
 TRUTH_WINDOWS = set(ORACLE) | set(AUX)  # the variants whose windows carry the truth columns (OracleWindows)
 _CURRENT_SCALE = 0.1  # ĉ_b's head outputs in units of 0.1 m/s: play's currents are 0–0.15 m/s
 _YAW_RATE = L.StateLayout.angular_rate.stop - 1
@@ -278,6 +285,54 @@ class AnchoredAux(AuxToken):
         return torch.cat(out, dim=1)
 
 
+class PastCommands(AuxToken):
+    """E24/E25: a taught token (AuxToken) whose MLPs also read the thruster commands of the ``N_PAST``
+    steps before the last one. The state holds only the last command, and each rotor follows its
+    command with a lag (``spinup_tau_s`` 0.15 s, 1.5 steps), so the thrust that a call starts from
+    depends on the commands before it too. For the first call they are the history's; for a later
+    call, the candidate's own. E24 gives them to both MLPs (the lag is dynamics: the nominal network
+    alone reads them as well); E25 to f_res alone, beside the token."""
+
+    N_PAST = 3
+
+    def __init__(self, config: PredictorConfig, nominal_reads: bool) -> None:
+        super().__init__(config)
+        self.nominal_reads = nominal_reads
+        c, S_ = config, config.state_dim
+        n_in, extra = S_ + c.k * L.COMMAND_DIM, self.N_PAST * L.N_THRUSTERS
+        self.f_nom = mlp(n_in + (extra if nominal_reads else 0), c.width, c.k * S_, c.dropout)
+        self.f_res = mlp(n_in + extra + c.token_dim, c.width, c.k * S_, c.dropout)
+
+    def _past(self, history: torch.Tensor, actions: torch.Tensor, i: int) -> torch.Tensor:
+        """The normalised thruster commands a_{τ-4}, a_{τ-3}, a_{τ-2} of call i, which starts at τ = t + iK [B, 24]."""
+        B, S_ = actions.shape[0], self.config.state_dim
+        th = slice(S_, S_ + L.N_THRUSTERS)
+        cmds = torch.cat([history[..., th].expand(B, -1, -1), actions[..., : L.N_THRUSTERS]], dim=1)
+        end = history.shape[1] + i * self.config.k - 1  # index of a_{τ-1}, the command the state holds
+        past = cmds[:, end - self.N_PAST : end]
+        return ((past - self.command_mean[: L.N_THRUSTERS]) / self.command_std[: L.N_THRUSTERS]).flatten(1)
+
+    def step_with(self, s, a, d, past, residual: bool = True):
+        B, S_, k = a.shape[0], self.config.state_dim, self.config.k
+        x = torch.cat([self.norm_state(s), self.norm_command(a).reshape(B, k * L.COMMAND_DIM)], dim=1)
+        offset = self.f_nom(torch.cat([x, past], dim=1) if self.nominal_reads else x)
+        if residual:
+            offset = offset + self.f_res(torch.cat([x, past, d], dim=1))
+        pred = s.unsqueeze(1) + offset.reshape(B, k, S_) * self.delta_std
+        return torch.cat([pred[..., : _THR.start], a[..., : L.N_THRUSTERS], pred[..., _THR.stop :]], dim=-1)
+
+    def imagine(self, state, history, actions, residual: bool = True):
+        B, k = actions.shape[0], self.config.k
+        hist = history[..., : -ORACLE_DIM]
+        d = self.encode(history).expand(B, -1)
+        s, out = state.expand(B, -1), []
+        for i in range(self.config.calls):
+            chunk = self.step_with(s, actions[:, i * k : (i + 1) * k], d, self._past(hist, actions, i), residual)
+            out.append(chunk)
+            s = chunk[:, -1]
+        return torch.cat(out, dim=1)
+
+
 def per_window(w: Windows, fn, chunk: int = 2048) -> np.ndarray:
     """fn(history batch) → [b, …] over every window of ``w``, in chunks, without grad and without
     building the whole [N, history, columns] array at once."""
@@ -349,6 +404,8 @@ def windows(name: str, es: EpisodeSet, history: int = L.HISTORY) -> Windows:
 def variant_model(name: str, config: PredictorConfig) -> Predictor:
     if name in ANCHORED:
         return AnchoredAux(config)
+    if name in PAST_COMMANDS:
+        return PastCommands(config, PAST_COMMANDS[name])
     if name in AUX:
         return AuxToken(config, AUX[name])
     if name in ORACLE:

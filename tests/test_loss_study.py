@@ -371,3 +371,28 @@ def test_the_linear_start_noise_filter_takes_out_what_the_history_knows():
     assert f["rms_m_s"] == pytest.approx(0.003, rel=0.05)
     assert f["after_linear_filter_rms_m_s"] < 0.4 * f["rms_m_s"]
     assert f["train_windows"] == len(tw) and f["held_windows"] == len(hw)
+
+
+def test_past_commands_are_the_history_s_for_the_first_call_and_the_candidate_s_after():
+    """E24/E25 (PastCommands): call i, starting at t + iK, reads a_{t+iK-4 … t+iK-2}, the commands
+    before the one its start state holds; E25's nominal network alone never reads them, E24's does."""
+    from export.loss_study import ORACLE_DIM, PastCommands
+
+    torch.manual_seed(0)
+    cfg = PredictorConfig(state_dim=S, width=8, token_dim=4)
+    hist = torch.randn(3, L.HISTORY, S + L.COMMAND_DIM + ORACLE_DIM)
+    state, actions = torch.randn(3, S), torch.randn(3, L.H, L.COMMAND_DIM)
+    th = slice(S, S + L.N_THRUSTERS)
+    for nominal_reads in (True, False):
+        m = PastCommands(cfg, nominal_reads).eval()
+        with torch.no_grad():
+            for i in range(L.H // L.K):
+                raw = m._past(hist[..., :-ORACLE_DIM], actions, i).view(3, 3, L.N_THRUSTERS)
+                raw = raw * m.command_std[: L.N_THRUSTERS] + m.command_mean[: L.N_THRUSTERS]
+                want = hist[:, -4:-1, th] if i == 0 else actions[:, i * L.K - 4 : i * L.K - 1, : L.N_THRUSTERS]
+                torch.testing.assert_close(raw, want)
+            other = hist.clone()
+            other[:, -4:-1, th] += 0.5  # other past commands
+            nom = m.imagine(state, hist, actions, residual=False)
+            assert torch.equal(nom, m.imagine(state, other, actions, residual=False)) != nominal_reads
+            assert not torch.equal(m.imagine(state, hist, actions), m.imagine(state, other, actions))
