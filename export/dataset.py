@@ -52,7 +52,8 @@ class Episode:
     #: recorded it (the water's velocity in the body frame, m/s, then each thruster's efficiency),
     #: or None (a recording without it: a vehicle's own log, or a collection before 2026-12-22).
     #: Only ``aquawam train --teach-token`` reads it; the digest leaves it out, as it does the rest of
-    #: the simulator's truth, so recording it changed no fingerprint.
+    #: the simulator's truth, so recording it changed no fingerprint. ``truth_digest`` covers it
+    #: instead (EpisodeSet.truth_fingerprint).
     disturbance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
@@ -82,12 +83,30 @@ class Episode:
             h.update(f"withheld_from_step={self.withheld_from_step}".encode())
         return h.hexdigest()
 
+    @property
+    def truth_digest(self) -> str | None:
+        """SHA-256 of ``disturbance`` (None without one): what the digest leaves out and a taught training reads."""
+        if self.disturbance is None:
+            return None
+        a = np.ascontiguousarray(self.disturbance)
+        return hashlib.sha256(f"{a.dtype.str}{a.shape}".encode() + a.tobytes()).hexdigest()
+
 
 def fingerprint(episodes: tuple[Episode, ...], settings: dict) -> str:
     """SHA-256 of the sorted (name, content digest) list and the generator settings."""
     listing = sorted((e.name, e.digest) for e in episodes)
     blob = json.dumps({"episodes": listing, "settings": settings}, sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()
+
+
+def truth_fingerprint(episodes: tuple[Episode, ...]) -> str | None:
+    """SHA-256 of the sorted (name, truth digest) list; None when no episode recorded a disturbance.
+    Apart from ``fingerprint``, so that recording the truth changed no dataset's fingerprint (the
+    shipped bundle's manifest names one), while a taught training's targets are covered too."""
+    listing = sorted((e.name, e.truth_digest) for e in episodes)
+    if all(d is None for _, d in listing):
+        return None
+    return hashlib.sha256(json.dumps(listing).encode()).hexdigest()
 
 
 def _episode_files(folder: Path) -> list[Path]:
@@ -132,6 +151,7 @@ class EpisodeSet:
         self.settings = dict(settings or {})
         self.source = source
         self.fingerprint = fingerprint(self.episodes, self.settings)
+        self.truth_fingerprint = truth_fingerprint(self.episodes)
         self._stat = (listing if listing is not None else _listing(source)) if source else None
 
     @classmethod
@@ -150,11 +170,17 @@ class EpisodeSet:
         """Raise DatasetChangedError if the folder's episodes no longer give this fingerprint."""
         if self.source is None or _listing(self.source) == self._stat:
             return
-        now = EpisodeSet.load(self.source).fingerprint
-        if now != self.fingerprint:
+        now = EpisodeSet.load(self.source)
+        if now.fingerprint != self.fingerprint:
             raise DatasetChangedError(
                 f"dataset {self.source} changed during the run: fingerprint was {self.fingerprint[:16]}…, "
-                f"is now {now[:16]}…; stop the collection or train on a frozen copy"
+                f"is now {now.fingerprint[:16]}…; stop the collection or train on a frozen copy"
+            )
+        if now.truth_fingerprint != self.truth_fingerprint:
+            was, is_ = (f"{f[:16]}…" if f else "none" for f in (self.truth_fingerprint, now.truth_fingerprint))
+            raise DatasetChangedError(
+                f"dataset {self.source} changed during the run: its recorded truth (truth_current_body_m_s, "
+                f"thruster_efficiency; what --teach-token reads) was {was}, is now {is_}; train on a frozen copy"
             )
 
     def select(self, keep) -> EpisodeSet:

@@ -555,7 +555,9 @@ def train_all(es: EpisodeSet, cfg: TrainConfig, scales=(L.VEHICLE.dim, L.FULL.di
 
     Models: ``predictor_S`` per scale, ``estimator`` (from the 19-dim E_φ when trained),
     ``outcome`` (full-scale episodes with closures), ``amortized_S`` (cfg.amortized). The dataset's
-    fingerprint is checked every ``cfg.verify_every`` steps; a change stops the run.
+    fingerprint (and its recorded truth's, EpisodeSet.truth_fingerprint) is checked every
+    ``cfg.verify_every`` steps; a change stops the run. A taught training's report records the truth's
+    fingerprint beside the dataset's.
 
     The work runs in one lane per scale: the 19-dim predictor then the estimator, the 35-dim
     predictor then the outcome head. ``workers`` > 1 trains the lanes in that many processes (one
@@ -579,6 +581,8 @@ def train_all(es: EpisodeSet, cfg: TrainConfig, scales=(L.VEHICLE.dim, L.FULL.di
         results = [_lane(train, held, S, cfg, check, then) for S, then in jobs]
     models, report = {}, {"dataset_fingerprint": es.fingerprint, "config": dataclasses.asdict(cfg),
                           "episodes": {"train": len(train.episodes), "held_out": len(held.episodes)}}
+    if cfg.teach_token:  # the taught token's targets, which the dataset fingerprint leaves out
+        report["truth_fingerprint"] = es.truth_fingerprint
     for m, r in results:
         models.update(m)
         report.update(r)

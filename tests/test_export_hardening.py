@@ -373,3 +373,29 @@ def test_blind_flights_are_scored_on_the_checkpoint_s_own_held_out_split(tmp_pat
     assert names and not names & trained_on
     assert names == {e.name for e in held_out(es, config).episodes if e.kind == "blind"}
     assert json.loads((tmp_path / "r.json").read_text())["checkpoints"][str(ck)]["n_flights"] == len(names)
+
+
+def test_a_rewritten_truth_stops_a_run_though_the_dataset_fingerprint_stays(tmp_path):
+    """The recorded disturbance (what --teach-token reads) is outside the episodes' digest, so the
+    dataset fingerprint cannot see it change; verify() checks its own fingerprint too."""
+    es = synthetic_episodes(n=3, steps=60, seed=2)
+    rng = np.random.default_rng(0)
+
+    def save(scale: float) -> None:
+        for e in es.episodes:
+            np.savez(tmp_path / f"{e.name}.npz", states=e.states, commands=e.commands, kind=e.kind,
+                     closure_steps=e.closure_steps, closure_held=e.closure_held,
+                     truth_current_body_m_s=np.full((len(e.states), 3), 0.05 * scale, np.float32),
+                     thruster_efficiency=rng.uniform(0.6, 1.0, L.N_THRUSTERS).astype(np.float32))
+
+    save(1.0)
+    loaded = EpisodeSet.load(tmp_path)
+    plain = EpisodeSet(es.episodes)  # the same episodes without a recorded truth
+    assert loaded.truth_fingerprint is not None and loaded.fingerprint == plain.fingerprint
+    assert plain.truth_fingerprint is None
+    loaded.verify()
+    save(2.0)  # the same states and commands, another current
+    again = EpisodeSet.load(tmp_path)
+    assert again.fingerprint == loaded.fingerprint and again.truth_fingerprint != loaded.truth_fingerprint
+    with pytest.raises(DatasetChangedError, match="recorded truth"):
+        loaded.verify()

@@ -345,6 +345,7 @@ def test_teaching_the_token_trains_beside_the_predictor_and_leaves_the_network_a
     plain = synthetic_episodes(4, 80, 19, seed=3)
     taught_es = _with_disturbance(plain)
     assert taught_es.fingerprint == plain.fingerprint  # the truth is outside the digest
+    assert plain.truth_fingerprint is None and taught_es.truth_fingerprint is not None  # and has its own
     # Off (teach_token 0), a recorded disturbance changes nothing.
     _, a = T.train_predictor(plain, 19, _cfg(nominal_warmup=0.0))
     _, b = T.train_predictor(taught_es, 19, _cfg(nominal_warmup=0.0))
@@ -361,6 +362,15 @@ def test_teaching_the_token_trains_beside_the_predictor_and_leaves_the_network_a
     np.testing.assert_allclose(z[:, 3:].numpy(), w.disturbance[:3, 3:] - 1.0, rtol=1e-6)
     e0 = taught_es.episodes[0]
     np.testing.assert_array_equal(w.disturbance[0], e0.disturbance[w.rows[0] - 1])
+
+
+def test_a_taught_training_reports_the_truth_it_read():
+    taught_es = _with_disturbance(synthetic_episodes(4, 80, 19, seed=3))
+    _, report = T.train_all(taught_es, _cfg(teach_token=1.0), scales=(19,))
+    assert report["truth_fingerprint"] == taught_es.truth_fingerprint
+    assert report["dataset_fingerprint"] == taught_es.fingerprint
+    _, untaught = T.train_all(taught_es, _cfg(), scales=(19,))
+    assert "truth_fingerprint" not in untaught
 
 
 def test_teaching_the_token_needs_every_episodes_disturbance():
