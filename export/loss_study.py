@@ -588,15 +588,18 @@ def dvl_floors(hw: Windows, truth_v: np.ndarray, pv: np.ndarray, nv: np.ndarray,
             "predictor_vs_com_truth": scored(pv, fut_t)}
 
 
+def _filter_rows(w: Windows) -> np.ndarray:
+    """What AnchoredAux's filter reads, and a constant [N, (history + 1)·9 + 1]: the velocity,
+    angular rate and acceleration of the history rows and of s_t."""
+    rows = w._s[w._span(-w.n_history, 1)][..., _ANCHOR_IN].reshape(len(w), -1)
+    return np.concatenate([rows, np.ones((len(w), 1))], axis=1).astype(np.float64)
+
+
 def _noise_rows(w: Windows, truth_v: np.ndarray, offset_m: np.ndarray | None = None):
-    """(what AnchoredAux's filter reads, and a constant [N, (history + 1)·9 + 1]; v_t's noise [N, 3]):
-    the velocity, angular rate and acceleration of the history rows and of s_t; the reading minus
-    its noise-free value (dvl_expected_reading)."""
+    """(_filter_rows, v_t's noise [N, 3]: the reading minus its noise-free value, dvl_expected_reading)."""
     offset_m = dvl_offset() if offset_m is None else np.asarray(offset_m, float)
     clean = dvl_expected_reading(truth_v, w._s[:, L.StateLayout.angular_rate], offset_m)
-    rows = w._s[w._span(-w.n_history, 1)][..., _ANCHOR_IN].reshape(len(w), -1)
-    return (np.concatenate([rows, np.ones((len(w), 1))], axis=1).astype(np.float64),
-            (w.state[:, _VEL] - clean[w.rows]).astype(np.float64))
+    return _filter_rows(w), (w.state[:, _VEL] - clean[w.rows]).astype(np.float64)
 
 
 def fit_start_noise_filter(w: Windows, truth_v: np.ndarray, ridge: float = 1e-8,
@@ -606,14 +609,26 @@ def fit_start_noise_filter(w: Windows, truth_v: np.ndarray, ridge: float = 1e-8,
     return np.linalg.solve(x.T @ x + ridge * len(x) * np.eye(x.shape[1]), x.T @ y)
 
 
+def with_filtered_velocity(w: Windows, theta: np.ndarray) -> Windows:
+    """A copy of ``w`` whose recorded velocity at every window row t is the filtered one, v_t − rows·theta
+    (fit_start_noise_filter's map), in the state and in every later window's history: what a runtime
+    that filtered the DVL before the network would feed it. Its futures read the filtered rows too:
+    score a prediction against ``w``'s own futures, the measured ones."""
+    out = w.take(slice(None))
+    out._s = w._s.copy()
+    out._s[w.rows, _VEL] -= (_filter_rows(w) @ theta).astype(out._s.dtype)  # every row from the raw readings
+    return out
+
+
 def start_noise_filter(train_w: Windows, train_truth_v: np.ndarray, held_w: Windows, held_truth_v: np.ndarray,
                        ridge: float = 1e-8, offset_m: np.ndarray | None = None) -> dict:
     """How far a linear filter can take the DVL's noise out of v_t: fit_start_noise_filter on
-    ``train_w`` (with the truth), scored on ``held_w``: the noise's RMS before and after, m/s."""
+    ``train_w`` (with the truth), scored on ``held_w``: the noise's RMS before and after, m/s, and
+    the map itself (``theta``, not JSON)."""
     theta = fit_start_noise_filter(train_w, train_truth_v, ridge, offset_m)
     xh, yh = _noise_rows(held_w, held_truth_v, offset_m)
     return {"rms_m_s": rmse(yh, np.zeros_like(yh)), "after_linear_filter_rms_m_s": rmse(yh - xh @ theta, np.zeros_like(yh)),
-            "train_windows": len(train_w), "held_windows": len(held_w)}
+            "train_windows": len(train_w), "held_windows": len(held_w), "theta": theta}
 
 
 def _truth_velocity(es: EpisodeSet) -> np.ndarray:
@@ -689,7 +704,13 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
     tv = _truth_velocity(h19)
     floors = dvl_floors(hw, tv, pv, nv, grasp)
     # how much of v_t's noise a linear filter of the history can take out (bounds E23's)
-    floors["start_noise"]["linear_filter"] = start_noise_filter(tr_w, _truth_velocity(train.at_scale(S)), hw, tv)
+    lf = start_noise_filter(tr_w, _truth_velocity(train.at_scale(S)), hw, tv)
+    # the same network fed the filtered velocity (state and history), as a runtime could filter the DVL
+    fw = with_filtered_velocity(hw, lf.pop("theta"))
+    ff = predicted_velocity(model, fw)
+    lf["network_fed_filtered_v"] = {"rmse": rmse(ff, true), "epe_med_grasp": float(np.median(
+        end_position_error(ff[grasp], true[grasp]))) if grasp.any() else None}
+    floors["start_noise"]["linear_filter"] = lf
     # the same floors' end-position medians on Eq. 4's pulse windows alone
     floors["eq4_pulses"] = {k: v["epe_med_grasp"] for k, v in dvl_floors(hw, tv, pv, nv, eq4_pulses(hw)).items()
                             if isinstance(v, dict) and "epe_med_grasp" in v}

@@ -396,3 +396,20 @@ def test_past_commands_are_the_history_s_for_the_first_call_and_the_candidate_s_
             nom = m.imagine(state, hist, actions, residual=False)
             assert torch.equal(nom, m.imagine(state, other, actions, residual=False)) != nominal_reads
             assert not torch.equal(m.imagine(state, hist, actions), m.imagine(state, other, actions))
+
+
+def test_filtered_velocity_windows_change_only_the_rows_velocity():
+    """with_filtered_velocity: v_t − rows·theta at every window row, in the state and the later
+    histories; a zero map changes nothing; rows that are no window's stay as read."""
+    from export.dataset import make_windows, synthetic_episodes
+    from export.loss_study import _filter_rows, with_filtered_velocity
+
+    w = make_windows(synthetic_episodes(n=2, steps=80, seed=5).at_scale(S))
+    theta = np.random.default_rng(3).normal(scale=1e-3, size=((L.HISTORY + 1) * 9 + 1, 3))
+    np.testing.assert_array_equal(with_filtered_velocity(w, np.zeros_like(theta)).state, w.state)
+    f = with_filtered_velocity(w, theta)
+    np.testing.assert_allclose(f.state[:, :3], w.state[:, :3] - _filter_rows(w) @ theta, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(f.state[:, 3:], w.state[:, 3:])
+    assert not np.array_equal(f.history, w.history) and np.array_equal(f.history[..., 3:], w.history[..., 3:])
+    keep = ~np.isin(np.arange(len(w._s)), w.rows)
+    np.testing.assert_array_equal(f._s[keep], w._s[keep])
