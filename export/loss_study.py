@@ -39,6 +39,7 @@ import torch
 
 from aquawam_edge import layout as L
 from aquawam_edge.atomic import json_finite
+from aquawam_edge.cli_args import positive_float, positive_int
 from export.dataset import BLIND_KIND, DISTURBANCE_DIM, EpisodeSet, NormStats, Windows, make_windows
 from export.models import Predictor, PredictorConfig, mlp
 from export.train import (FossenLinear, TokenTeacher, TrainConfig, _fit, _learned_channels, _t, constant_velocity,
@@ -474,15 +475,18 @@ def _reference_report(path: Path, held_w: Windows, tr_w: Windows, variant: str =
             "ratio": r["ratio_to_best_baseline"], "pulse_median_m": r["pulse_end_position_error_m"]["median"]}
 
 
-def cmd_train(name: str, steps: int, reference: Path | None = None, reference_variant: str = "E0") -> None:
+def cmd_train(name: str, steps: int, reference: Path | None = None, reference_variant: str = "E0",
+              batch_size: int | None = None, lr: float | None = None) -> None:
     """reference: a 16-step predictor (the .pt of ``reference_variant``, E0 unless named) to score on
     the same held-out rows, for a variant with a longer history (whose windows start later in each
-    episode)."""
+    episode). batch_size, lr: instead of the shipped recipe's (and of the variant's own lr)."""
     vw, ew, dr = VARIANTS[name]
     hist = HISTORY_STEPS.get(name, L.HISTORY)
     cfg = TrainConfig(steps=steps, progress=False)
+    if batch_size is not None:
+        cfg = dataclasses.replace(cfg, batch_size=batch_size)
     es, train, held = load_split(cfg)
-    tcfg = dataclasses.replace(cfg, seed=TRAIN_SEED.get(name, cfg.seed), lr=LR.get(name, cfg.lr))
+    tcfg = dataclasses.replace(cfg, seed=TRAIN_SEED.get(name, cfg.seed), lr=lr if lr is not None else LR.get(name, cfg.lr))
     t0 = time.time()
     model, losses, scale = train_variant(train, tcfg, vw, ew, dr, es.verify, ENC_DROPOUT.get(name, 0.1), hist, name)
     secs = time.time() - t0
@@ -491,7 +495,7 @@ def cmd_train(name: str, steps: int, reference: Path | None = None, reference_va
     r = predictor_report(model, held_w, tr_w)
     a = r["all"]
     res = {"name": name, "steps": steps, "history_steps": hist, "train_windows": len(tr_w),
-           "held_windows": len(held_w), "train_seed": tcfg.seed, "lr": tcfg.lr,
+           "held_windows": len(held_w), "train_seed": tcfg.seed, "lr": tcfg.lr, "batch_size": tcfg.batch_size,
            "encoder_dropout": ENC_DROPOUT.get(name, 0.1), "vel_weight": vw, "epos_weight": ew, "dropout": dr,
            "epos_scale_m": None if scale is None else scale.tolist(), "train_seconds": secs,
            "loss_first": losses[0], "loss_last": float(np.mean(losses[-50:])),
@@ -762,6 +766,8 @@ def main() -> None:
     p.add_argument("cmd", choices=("train", "breakdown", "fit"))
     p.add_argument("name", help=f"a variant ({', '.join(sorted(VARIANTS))}); with --checkpoint, any name")
     p.add_argument("--steps", type=int, default=1500)
+    p.add_argument("--batch-size", type=positive_int, default=None, help="train: instead of the shipped recipe's 64")
+    p.add_argument("--lr", type=positive_float, default=None, help="train: instead of the recipe's (or the variant's) learning rate")
     p.add_argument("--data", type=Path, default=DATA, help="episodes (default data/aquawam-v1b)")
     p.add_argument("--out", type=Path, default=OUT, help="results folder (default runs/loss_study)")
     p.add_argument("--checkpoint", type=Path, default=None,
@@ -776,7 +782,7 @@ def main() -> None:
         p.error(f"argument name: invalid choice: {a.name!r} (choose from {', '.join(sorted(VARIANTS))})")
     OUT, DATA = a.out, a.data
     OUT.mkdir(parents=True, exist_ok=True)
-    {"train": lambda: cmd_train(a.name, a.steps, a.reference, a.reference_variant), "breakdown": lambda: cmd_breakdown(a.name, a.checkpoint),
+    {"train": lambda: cmd_train(a.name, a.steps, a.reference, a.reference_variant, a.batch_size, a.lr), "breakdown": lambda: cmd_breakdown(a.name, a.checkpoint),
      "fit": lambda: cmd_fit(a.name)}[a.cmd]()
 
 

@@ -413,3 +413,24 @@ def test_filtered_velocity_windows_change_only_the_rows_velocity():
     assert not np.array_equal(f.history, w.history) and np.array_equal(f.history[..., 3:], w.history[..., 3:])
     keep = ~np.isin(np.arange(len(w._s)), w.rows)
     np.testing.assert_array_equal(f._s[keep], w._s[keep])
+
+
+def test_train_takes_the_batch_size_and_learning_rate_it_is_given(tmp_path, monkeypatch):
+    """``train --batch-size B --lr X``: the variant trains with them and its JSON says so."""
+    import json
+
+    import export.loss_study as LS
+    from export.dataset import synthetic_episodes
+
+    data = tmp_path / "data"
+    data.mkdir()
+    for e in synthetic_episodes(n=6, steps=80, seed=7).episodes:
+        np.savez(data / f"{e.name}.npz", states=e.states, commands=e.commands, kind=e.kind)
+    monkeypatch.setattr(LS, "DATA", data)
+    monkeypatch.setattr(LS, "OUT", tmp_path)
+    LS.cmd_train("E0", 2, batch_size=8, lr=5e-4)
+    got = json.loads((tmp_path / "E0.json").read_text())
+    assert (got["batch_size"], got["lr"], got["steps"]) == (8, 5e-4, 2)
+    LS.cmd_train("E7", 2)  # the variant's own learning rate, the recipe's batch
+    got = json.loads((tmp_path / "E7.json").read_text())
+    assert (got["batch_size"], got["lr"]) == (64, 2e-3)
