@@ -75,9 +75,7 @@ class Episode:
     def digest(self) -> str:
         h = hashlib.sha256()
         for arr in (self.states, self.commands, self.closure_steps, self.closure_held):
-            a = np.ascontiguousarray(arr)
-            h.update(f"{a.dtype.str}{a.shape}".encode())
-            h.update(a.tobytes())
+            _hash_array(h, arr)
         h.update(self.kind.encode())
         if self.withheld_from_step >= 0:
             h.update(f"withheld_from_step={self.withheld_from_step}".encode())
@@ -88,8 +86,16 @@ class Episode:
         """SHA-256 of ``disturbance`` (None without one): what the digest leaves out and a taught training reads."""
         if self.disturbance is None:
             return None
-        a = np.ascontiguousarray(self.disturbance)
-        return hashlib.sha256(f"{a.dtype.str}{a.shape}".encode() + a.tobytes()).hexdigest()
+        h = hashlib.sha256()
+        _hash_array(h, self.disturbance)
+        return h.hexdigest()
+
+
+def _hash_array(h, arr: np.ndarray) -> None:
+    """Feed ``arr`` to the hash ``h``: its dtype and shape, then its bytes (C order)."""
+    a = np.ascontiguousarray(arr)
+    h.update(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.tobytes())
 
 
 def fingerprint(episodes: tuple[Episode, ...], settings: dict) -> str:

@@ -49,7 +49,6 @@ OUT = Path("runs/loss_study")
 DATA = Path("data/aquawam-v1b")
 S = L.VEHICLE.dim
 _VEL = L.StateLayout.velocity
-_THR = L.StateLayout.thrusters
 
 # name: (velocity weight, end-position weight, MLP dropout)
 VARIANTS = {"E0": (1.0, 0.0, 0.1), "E1": (4.0, 0.0, 0.1), "E2": (1.0, 1.0, 0.1), "E3": (4.0, 1.0, 0.1),
@@ -314,13 +313,12 @@ class PastCommands(AuxToken):
         return ((past - self.command_mean[: L.N_THRUSTERS]) / self.command_std[: L.N_THRUSTERS]).flatten(1)
 
     def step_with(self, s, a, d, past, residual: bool = True):
-        B, S_, k = a.shape[0], self.config.state_dim, self.config.k
-        x = torch.cat([self.norm_state(s), self.norm_command(a).reshape(B, k * L.COMMAND_DIM)], dim=1)
+        """Predictor.step with ``past`` beside the inputs of the MLPs that read it."""
+        x = self.call_inputs(s, a)
         offset = self.f_nom(torch.cat([x, past], dim=1) if self.nominal_reads else x)
         if residual:
             offset = offset + self.f_res(torch.cat([x, past, d], dim=1))
-        pred = s.unsqueeze(1) + offset.reshape(B, k, S_) * self.delta_std
-        return torch.cat([pred[..., : _THR.start], a[..., : L.N_THRUSTERS], pred[..., _THR.stop :]], dim=-1)
+        return self.from_offset(s, a, offset)
 
     def imagine(self, state, history, actions, residual: bool = True):
         B, k = actions.shape[0], self.config.k
@@ -627,12 +625,17 @@ def with_filtered_velocity(w: Windows, theta: np.ndarray) -> Windows:
 def start_noise_filter(train_w: Windows, train_truth_v: np.ndarray, held_w: Windows, held_truth_v: np.ndarray,
                        ridge: float = 1e-8, offset_m: np.ndarray | None = None) -> dict:
     """How far a linear filter can take the DVL's noise out of v_t: fit_start_noise_filter on
-    ``train_w`` (with the truth), scored on ``held_w``: the noise's RMS before and after, m/s, and
-    the map itself (``theta``, not JSON)."""
+    ``train_w`` (with the truth), scored on ``held_w``. (Scores: the noise's RMS before and after,
+    m/s; the map theta.)"""
     theta = fit_start_noise_filter(train_w, train_truth_v, ridge, offset_m)
     xh, yh = _noise_rows(held_w, held_truth_v, offset_m)
-    return {"rms_m_s": rmse(yh, np.zeros_like(yh)), "after_linear_filter_rms_m_s": rmse(yh - xh @ theta, np.zeros_like(yh)),
-            "train_windows": len(train_w), "held_windows": len(held_w), "theta": theta}
+    return ({"rms_m_s": rmse(yh, np.zeros_like(yh)), "after_linear_filter_rms_m_s": rmse(yh - xh @ theta, np.zeros_like(yh)),
+             "train_windows": len(train_w), "held_windows": len(held_w)}, theta)
+
+
+def _truth_of(z) -> np.ndarray:
+    """An episode's true body velocity [T, 3] from its open .npz."""
+    return z["truth_velocity_body_m_s"].astype(np.float32)
 
 
 def _truth_velocity(es: EpisodeSet) -> np.ndarray:
@@ -640,7 +643,7 @@ def _truth_velocity(es: EpisodeSet) -> np.ndarray:
     out = []
     for e in es.episodes:
         with np.load(DATA / f"{e.name}.npz") as z:
-            out.append(z["truth_velocity_body_m_s"].astype(np.float32))
+            out.append(_truth_of(z))
     return np.concatenate(out)
 
 
@@ -670,11 +673,12 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
     lens = np.array([len(e.states) for e in h19.episodes])
     starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
     ep = np.searchsorted(starts, hw.rows, side="right") - 1
-    meta = []
+    meta, truth = [], []
     for e in h19.episodes:
         with np.load(DATA / f"{e.name}.npz") as z:
             meta.append((e.name.rsplit("_", 1)[0], float(np.linalg.norm(z["current_ned_m_s"])),
                          bool(np.all(z["thruster_efficiency"] == 1.0)), float(z["thruster_efficiency"].min())))
+            truth.append(_truth_of(z))
     fam = np.array([m[0] for m in meta])[ep]
     cur = np.array([m[1] for m in meta])[ep]
     nomeff = np.array([m[2] for m in meta])[ep]
@@ -705,12 +709,12 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
             v["share_of_pred_sq_err"] = v.pop("sq_err_sum") / float(tot)
 
     # the floors the DVL's noise sets, from the true velocity the episodes store (dvl_floors)
-    tv = _truth_velocity(h19)
+    tv = np.concatenate(truth)
     floors = dvl_floors(hw, tv, pv, nv, grasp)
     # how much of v_t's noise a linear filter of the history can take out (bounds E23's)
-    lf = start_noise_filter(tr_w, _truth_velocity(train.at_scale(S)), hw, tv)
+    lf, theta = start_noise_filter(tr_w, _truth_velocity(train.at_scale(S)), hw, tv)
     # the same network fed the filtered velocity (state and history), as a runtime could filter the DVL
-    fw = with_filtered_velocity(hw, lf.pop("theta"))
+    fw = with_filtered_velocity(hw, theta)
     ff = predicted_velocity(model, fw)
     lf["network_fed_filtered_v"] = {"rmse": rmse(ff, true), "epe_med_grasp": float(np.median(
         end_position_error(ff[grasp], true[grasp]))) if grasp.any() else None}

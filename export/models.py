@@ -156,12 +156,20 @@ class Predictor(Normalised):
 
         ``residual=False`` drops f_res: the "nominal network alone" baseline.
         """
-        B, S, k = a.shape[0], self.config.state_dim, self.config.k
-        x = torch.cat([self.norm_state(s), self.norm_command(a).reshape(B, k * L.COMMAND_DIM)], dim=1)
+        x = self.call_inputs(s, a)
         dtype = self.f_nom[0].weight.dtype  # float16 in the fp16 export variant, else a no-op
         offset = self.f_nom(x.to(dtype))
         if residual:
             offset = offset + self.f_res(torch.cat([x, d], dim=1).to(dtype))
+        return self.from_offset(s, a, offset)
+
+    def call_inputs(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """What both MLPs of a call read (f_res after it the token): [normalised s, normalised a flattened] [B, S + 13K]."""
+        return torch.cat([self.norm_state(s), self.norm_command(a).reshape(a.shape[0], self.config.k * L.COMMAND_DIM)], dim=1)
+
+    def from_offset(self, s: torch.Tensor, a: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+        """A call's predicted states [B, K, S] SI from its MLPs' summed output [B, K·S] (in delta_std units)."""
+        B, S, k = a.shape[0], self.config.state_dim, self.config.k
         pred = s.unsqueeze(1) + offset.float().reshape(B, k, S) * self.delta_std
         # The last-command channels are the commands themselves (module docstring).
         return torch.cat([pred[..., : _THR.start], a[..., : L.N_THRUSTERS], pred[..., _THR.stop :]], dim=-1)

@@ -367,7 +367,8 @@ def test_the_linear_start_noise_filter_takes_out_what_the_history_knows():
                        L.HISTORY, L.H), v
 
     (tw, tv), (hw, hv) = windows(0), windows(1)
-    f = start_noise_filter(tw, tv, hw, hv, offset_m=np.zeros(3))
+    f, theta = start_noise_filter(tw, tv, hw, hv, offset_m=np.zeros(3))
+    assert theta.shape == ((L.HISTORY + 1) * 9 + 1, 3)
     assert f["rms_m_s"] == pytest.approx(0.003, rel=0.05)
     assert f["after_linear_filter_rms_m_s"] < 0.4 * f["rms_m_s"]
     assert f["train_windows"] == len(tw) and f["held_windows"] == len(hw)
