@@ -29,8 +29,10 @@ import numpy as np
 
 from aquawam_edge.bundle import load_bundle
 from aquawam_edge.graph_split import split_at_history
-from aquawam_edge.layout import COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, HISTORY, H, K
-from benchmarks.machine import machine_info, predictor_flops
+from aquawam_edge.layout import H, K
+from benchmarks.latency import stats
+from benchmarks.machine import gemm_rate, machine_info, predictor_flops
+from benchmarks.op_profile import private_options, random_history, rollout_feeds
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Calls of one mode in a row before the next mode's.
@@ -40,15 +42,6 @@ BLOCK = 20
 #: run slower in MLAS on a 2 MiB L2 (on the host of 2026-12-23: 110, 96 and 89 GFLOP/s at 512, 1024
 #: and 2048).
 GEMM_SIZE = 512
-
-
-def _options(threads: int = 1):
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads, so.inter_op_num_threads = threads, 1
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    return so
 
 
 def rollout_session(bundle: Path, dim: int, batch: int, seed: int = 0):
@@ -62,13 +55,10 @@ def rollout_session(bundle: Path, dim: int, batch: int, seed: int = 0):
     if split is None:
         raise SystemExit(f"{bundle}: the predictor_{dim} graph has no cut at its token")
     cpu = ["CPUExecutionProvider"]
-    token = ort.InferenceSession(split.token_model, _options(), providers=cpu)
-    rollout = ort.InferenceSession(split.rollout_model, _options(), providers=cpu)
+    token = ort.InferenceSession(split.token_model, private_options(), providers=cpu)
+    rollout = ort.InferenceSession(split.rollout_model, private_options(), providers=cpu)
     rng = np.random.default_rng(seed)
-    history = (0.1 * rng.standard_normal((1, HISTORY, dim + COMMAND_DIM))).astype(np.float32)
-    actions = COMMAND_LOW + rng.uniform(size=(batch, H, COMMAND_DIM)) * (COMMAND_HIGH - COMMAND_LOW)
-    feeds = {"state": np.zeros((1, dim), np.float32), "actions": actions.astype(np.float32),
-             **dict(zip(split.frontier, token.run(list(split.frontier), {"history": history})))}
+    feeds = rollout_feeds(split, token, random_history(rng, dim), rng, dim, batch)
     flops = predictor_flops(path, batch, H // K)
     return rollout, feeds, (flops["per_candidate"] / 1e9 if flops else None)
 
@@ -85,16 +75,10 @@ def gemm_gflops(size: int = GEMM_SIZE, reps: int = 10) -> float:
                               [helper.make_tensor_value_info("c", TensorProto.FLOAT, [size, size])])
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     onnx.checker.check_model(model)
-    s = ort.InferenceSession(model.SerializeToString(), _options(), providers=["CPUExecutionProvider"])
+    s = ort.InferenceSession(model.SerializeToString(), private_options(), providers=["CPUExecutionProvider"])
     rng = np.random.default_rng(0)
-    feeds = {n: rng.standard_normal((size, size), dtype=np.float32) for n in "ab"}
-    s.run(None, feeds)
-    best = float("inf")
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        s.run(None, feeds)
-        best = min(best, time.perf_counter() - t0)
-    return 2.0 * size ** 3 / best / 1e9
+    a, b = (rng.standard_normal((size, size), dtype=np.float32) for _ in "ab")
+    return gemm_rate(lambda x, y: s.run(None, {"a": x, "b": y}), a, b, reps)
 
 
 def _spin(seconds: float) -> None:
@@ -175,10 +159,11 @@ def run(bundle: Path, dim: int = 19, batch: int = 128, runs: int = 200, gaps_ms:
     base = float(np.percentile(ms["back to back"], 50))
     modes = {}
     for mode, x in ms.items():
-        p50, p95, p99 = (float(v) for v in np.percentile(x, [50, 95, 99]))
-        modes[mode] = {"p50_ms": p50, "p95_ms": p95, "p99_ms": p99, "max_ms": float(x.max()),
-                       "mean_ms": float(x.mean()), "calls": int(x.size), "p50_vs_back_to_back": p50 / base,
-                       "gflops_at_p50": gflop / p50 * 1e3 if gflop else None}
+        r = stats(x)
+        r["calls"] = r.pop("runs")
+        r["p50_vs_back_to_back"] = r["p50_ms"] / base
+        r["gflops_at_p50"] = gflop / r["p50_ms"] * 1e3 if gflop else None
+        modes[mode] = r
     return {"machine": machine, "bundle": str(bundle), "dim": dim, "batch": batch, "runs": runs, "block": BLOCK,
             "gaps_ms": list(gaps_ms), "gflop_per_call": gflop, "core_gemm_gflops": gemm,
             "gemm_size": GEMM_SIZE, "modes": modes}

@@ -74,7 +74,7 @@ def machine_info() -> dict:
     return info
 
 
-def _gemm_rate(matmul, a, b, reps: int) -> float:
+def gemm_rate(matmul, a, b, reps: int) -> float:
     """Best GFLOP/s of ``matmul(a, b)`` over ``reps`` timed calls (after one untimed)."""
     n, k = a.shape
     m = b.shape[1]
@@ -93,7 +93,7 @@ def matmul_peak_gflops(threads: int, size: int = 2048, reps: int = 5) -> dict[st
     rng = np.random.default_rng(0)
     a = rng.standard_normal((size, size), dtype=np.float32)
     b = rng.standard_normal((size, size), dtype=np.float32)
-    out = {"numpy": _gemm_rate(np.matmul, a, b, reps), "size": size}
+    out = {"numpy": gemm_rate(np.matmul, a, b, reps), "size": size}
     try:
         import torch
     except ImportError:
@@ -101,7 +101,7 @@ def matmul_peak_gflops(threads: int, size: int = 2048, reps: int = 5) -> dict[st
     if torch is not None:
         torch.set_num_threads(threads)
         ta, tb = torch.from_numpy(a), torch.from_numpy(b)
-        out["torch"] = _gemm_rate(torch.mm, ta, tb, reps)
+        out["torch"] = gemm_rate(torch.mm, ta, tb, reps)
     out["peak"] = max(v for k, v in out.items() if k in ("numpy", "torch"))
     return out
 

@@ -27,6 +27,30 @@ from aquawam_edge.layout import COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, HISTORY,
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def private_options(threads: int = 1):
+    """A private session's options: ``threads`` intra-op threads, one inter-op, spinning off (the
+    runtime's own sessions come from aquawam_edge.sessions and its global pool instead)."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads, so.inter_op_num_threads = threads, 1
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return so
+
+
+def random_history(rng: np.random.Generator, dim: int) -> np.ndarray:
+    """(1, HISTORY, dim + COMMAND_DIM) float32: 0.1 · N(0, 1), a history to compute a token from."""
+    return (0.1 * rng.standard_normal((1, HISTORY, dim + COMMAND_DIM))).astype(np.float32)
+
+
+def rollout_feeds(split, token, history: np.ndarray, rng: np.random.Generator, dim: int, batch: int) -> dict:
+    """The rollout graph's feeds: a zero state, ``batch`` candidates uniform in the command range (drawn
+    from ``rng`` after the history), and the token's frontier computed once by the ``token`` session."""
+    actions = COMMAND_LOW + rng.uniform(size=(batch, H, COMMAND_DIM)) * (COMMAND_HIGH - COMMAND_LOW)
+    return {"state": np.zeros((1, dim), np.float32), "actions": actions.astype(np.float32),
+            **dict(zip(split.frontier, token.run(list(split.frontier), {"history": history})))}
+
+
 def profile(bundle: Path, dim: int = 19, batch: int = 128, runs: int = 200, threads: int = 1,
             part: str = "rollout") -> dict:
     """{"operators": n after optimisation, "kernel_ms_per_run": total, "by_type": {op: (ms, share)}}.
@@ -43,9 +67,7 @@ def profile(bundle: Path, dim: int = 19, batch: int = 128, runs: int = 200, thre
         raise SystemExit(f"{bundle}: the predictor_{dim} graph has no cut at its token")
     with tempfile.TemporaryDirectory(prefix="aquawam-op-profile-") as tmp:
         def options(profiling: bool) -> ort.SessionOptions:
-            so = ort.SessionOptions()
-            so.intra_op_num_threads, so.inter_op_num_threads = threads, 1
-            so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+            so = private_options(threads)
             if profiling:
                 so.enable_profiling = True
                 so.profile_file_prefix = str(Path(tmp) / part)
@@ -57,15 +79,11 @@ def profile(bundle: Path, dim: int = 19, batch: int = 128, runs: int = 200, thre
         token = ort.InferenceSession(split.token_model, options(profiled), providers=cpu)
         rollout = ort.InferenceSession(split.rollout_model, options(not profiled), providers=cpu)
         rng = np.random.default_rng(0)
-        history = (0.1 * rng.standard_normal((1, HISTORY, dim + COMMAND_DIM))).astype(np.float32)
+        history = random_history(rng, dim)
         if profiled:
             session, feeds = token, {"history": history}
         else:
-            session = rollout
-            feeds = {"state": np.zeros((1, dim), np.float32),
-                     "actions": (COMMAND_LOW + rng.uniform(size=(batch, H, COMMAND_DIM)) * (COMMAND_HIGH - COMMAND_LOW))
-                     .astype(np.float32),
-                     **dict(zip(split.frontier, token.run(list(split.frontier), {"history": history})))}
+            session, feeds = rollout, rollout_feeds(split, token, history, rng, dim, batch)
         for _ in range(runs):
             session.run(None, feeds)
         events = json.loads(Path(session.end_profiling()).read_text())
