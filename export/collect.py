@@ -80,34 +80,42 @@ class CollectConfig:
 
     def settings(self) -> dict:
         """The JSON-able settings recorded in generator.json (and hashed into the fingerprint). Blind
-        flights record their bundle's path and identity (``bundle_identity``)."""
+        flights record their bundle's identity (``bundle_identity``), not where it lies: the same
+        bundle in another folder flies the same episodes, so the dataset's fingerprint is the same."""
         d = dataclasses.asdict(self)
         d["thruster3"], d["others"] = list(self.thruster3), list(self.others)
         for k in LATER_KINDS:
             if not d["counts"][k]:
                 del d["counts"][k], d["seconds"][k]
         if d["counts"].get("blind"):
-            d["blind_bundle_files_sha256"] = bundle_identity(self.blind_bundle)
-        else:
-            del d["blind_bundle"]
+            d["blind_bundle_identity"] = bundle_identity(self.blind_bundle)
+        del d["blind_bundle"]
         return {"generator": "export.collect", "format": 1, **d}
 
 
+#: Manifest entries that say when, from what and how well a bundle was made, not how its runtime flies.
+_PROVENANCE = ("created_utc", "code_revision", "dataset_fingerprint", "parity")
+
+
 def bundle_identity(folder: str | Path) -> str:
-    """SHA-256 over a bundle's files and their SHA-256 as its manifest lists them: the same networks
-    give the same identity, whenever they were exported (the manifest's own bytes carry a time)."""
+    """SHA-256 of what a bundle's runtime flies with: its manifest (every file's SHA-256, the layouts,
+    the trust calibration, ...) less its provenance (``_PROVENANCE``). The same networks and
+    calibration give the same identity wherever and whenever they were exported."""
     manifest = Path(folder) / "manifest.json"
     if not manifest.is_file():
         raise FileNotFoundError(f"blind flights: no bundle at {folder} ({manifest} is missing)")
-    files = json.loads(manifest.read_text())["files"]
-    listing = sorted((name, f["sha256"] if isinstance(f, dict) else f) for name, f in files.items())
-    return hashlib.sha256(json.dumps(listing).encode()).hexdigest()
+    m = json.loads(manifest.read_text())
+    if not isinstance(m, dict) or not isinstance(m.get("files"), dict):
+        raise ValueError(f"blind flights: {manifest} is not a bundle manifest (no files)")
+    flown = {k: v for k, v in m.items() if k not in _PROVENANCE}
+    return hashlib.sha256(json.dumps(flown, sort_keys=True).encode()).hexdigest()
 
 
-def config_from_settings(settings: dict) -> CollectConfig:
-    """The CollectConfig that a generator.json's settings were made from."""
-    names = {f.name for f in dataclasses.fields(CollectConfig)}
-    return CollectConfig(**{k: v for k, v in settings.items() if k in names})
+def config_from_settings(settings: dict, blind_bundle: str = "") -> CollectConfig:
+    """The CollectConfig that a generator.json's settings were made from; blind_bundle: where the
+    bundle of its blind flights lies (the settings hold its identity only)."""
+    names = {f.name for f in dataclasses.fields(CollectConfig)} - {"blind_bundle"}
+    return CollectConfig(**{k: v for k, v in settings.items() if k in names}, blind_bundle=blind_bundle)
 
 
 def plan(cfg: CollectConfig) -> list[tuple[str, str, int]]:
@@ -130,12 +138,12 @@ def write_atomic(path: Path, arrays: dict) -> None:
     atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
-def _job(args: tuple[dict, str, str, int, str]) -> tuple[str, int, int]:
+def _job(args: tuple[dict, str, str, int, str, str]) -> tuple[str, int, int]:
     """Simulate one episode and write it; (name, steps, closures). Runs in a worker process."""
     from export.play import GENERATORS, Disturbance  # noqa: PLC0415 - sim is imported in the workers
 
-    settings, name, kind, trial, out = args
-    cfg = config_from_settings(settings)
+    settings, name, kind, trial, out, blind_bundle = args
+    cfg = config_from_settings(settings, blind_bundle)
     rng = np.random.default_rng(episode_seed(cfg, name))
     dist = Disturbance(cfg.current_max_m_s, tuple(cfg.thruster3), tuple(cfg.others), cfg.p_nominal)
     extra = {"bundle": cfg.blind_bundle} if kind == "blind" else {}
@@ -147,7 +155,7 @@ def _job(args: tuple[dict, str, str, int, str]) -> tuple[str, int, int]:
 def _extends(old: dict, new: dict) -> bool:
     """``new`` plans every episode of ``old`` with the same settings, and more: counts grown (or a
     kind added, with its duration and, for blind flights, their bundle), nothing else changed."""
-    added = {"blind_bundle", "blind_bundle_files_sha256"} - set(old)
+    added = {"blind_bundle_identity"} - set(old)
     if {k: v for k, v in new.items() if k not in ("counts", "seconds") and k not in added} != \
             {k: v for k, v in old.items() if k not in ("counts", "seconds")}:
         return False
@@ -168,6 +176,9 @@ def _check_settings(out: Path, settings: dict, extend: bool = False) -> None:
             return
         diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
         hint = "" if extend else " (--extend adds episodes to a collection)"
+        if "blind_bundle" in old:  # written before the settings held the bundle's identity, not its path
+            hint += ("; its blind flights' settings name their bundle by path, as collections before "
+                     "2026-12-24 did: it can be trained on as it is, not resumed or extended")
         raise SettingsMismatchError(f"{out} was collected with other settings (differing: {diff}); "
                                     f"resume with the same ones or collect into a new folder{hint}")
     else:
@@ -199,7 +210,7 @@ def collect(out: str | Path, cfg: CollectConfig, workers: int = 1, progress: boo
     done_before = len(plan(cfg)) - len(todo)
     if limit is not None:
         todo = todo[:limit]
-    jobs = [(settings, n, k, t, str(out)) for n, k, t in todo]
+    jobs = [(settings, n, k, t, str(out), cfg.blind_bundle) for n, k, t in todo]
     steps = closures = 0
     bar = tqdm(total=len(jobs), desc=f"collect {out.name}", unit="ep", disable=not progress)
     if workers > 1 and len(jobs) > 1:

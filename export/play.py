@@ -66,12 +66,19 @@ class Disturbance:
 class BodyOU:
     """Ornstein–Uhlenbeck exploration in the 6-dof body-command space, by regimes that each last
     a few seconds: ``deadband`` (|c| < 0.12 on every axis), ``pulse`` (0.12–0.6 for 0.1–0.8 s,
-    then a coast), ``cruise`` (mid thrust), ``full`` (up to saturation) and ``coast`` (zero)."""
+    then a coast), ``cruise`` (mid thrust), ``full`` and ``coast`` (zero).
+
+    ``full`` is, in ``P_FULL_AXIS`` of its regimes, one translational axis held at 0.8–1 of full
+    thrust (the hull reaches its top speed, and the regime after it glides from there); otherwise
+    the OU on every axis up to saturation. The OU alone seldom commands full thrust along any axis:
+    ArduSub's mixer scales each thruster group down by its largest output, so six axes at once
+    each get a fraction of it (0.7 % of the regime's steps reached 0.95 of full along an axis)."""
 
     REGIMES = ("deadband", "pulse", "cruise", "full", "coast")
     WEIGHTS = (0.25, 0.3, 0.2, 0.15, 0.1)
     #: per-axis scale of (surge, sway, heave, roll, pitch, yaw): attitude moves gently
     AXIS = np.array([1.0, 1.0, 1.0, 0.25, 0.25, 0.6])
+    P_FULL_AXIS = 0.6
 
     def __init__(self, rng: np.random.Generator, dt_s: float = L.DT_S, theta_per_s: float = 1.5) -> None:
         self.rng, self.dt, self.theta = rng, dt_s, theta_per_s
@@ -94,6 +101,10 @@ class BodyOU:
                 d /= np.linalg.norm(d)
             self.pulse = d * r.uniform(DEAD_BAND, 0.6)
             self.pulse_steps = int(r.integers(1, 9))
+        self.hold = None
+        if self.regime == "full" and r.random() < self.P_FULL_AXIS:
+            self.hold = np.zeros(6)
+            self.hold[r.integers(3)] = r.choice([-1.0, 1.0]) * r.uniform(0.8, 1.0)
         if self.regime in ("pulse", "coast"):
             self.x[:] = 0.0
 
@@ -107,6 +118,8 @@ class BodyOU:
         if self.regime == "pulse":
             self.pulse_steps -= 1
             return self.pulse.copy() if self.pulse_steps >= 0 else np.zeros(6)
+        if self.hold is not None:
+            return self.hold.copy()
         noise = self.rng.normal(size=6) * np.sqrt(2 * self.theta * self.dt)
         self.x += -self.theta * self.dt * self.x + noise
         c = self.amp * self.AXIS * self.x

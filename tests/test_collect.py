@@ -20,7 +20,7 @@ from aquawam_edge import layout as L  # noqa: E402
 from export.collect import (CollectConfig, SettingsMismatchError, collect, plan, plan_fingerprint,  # noqa: E402
                             write_atomic)
 from export.dataset import EpisodeSet  # noqa: E402
-from aquawam_edge.mixer import mix  # noqa: E402
+from aquawam_edge.mixer import mix, unmix  # noqa: E402
 from export.play import DEAD_BAND, BodyOU, Disturbance  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,13 +62,17 @@ def test_tiny_collection_is_a_dataset(reference):
 
 def test_ou_play_spans_dead_band_glide_and_full_thrust():
     ou = BodyOU(np.random.default_rng(0))
-    body = np.array([ou() for _ in range(6000)])
+    body = np.array([ou() for _ in range(20000)])
     peak = np.abs(body[:, :3]).max(axis=1)
     thr = np.abs(mix(body)).max(axis=1)
     assert (peak == 0).mean() > 0.1, "coasts after pulses and between regimes"
     assert ((peak > 0) & (peak < DEAD_BAND)).mean() > 0.15, "commands inside the dead band"
     assert ((peak >= DEAD_BAND) & (peak <= 0.6)).mean() > 0.15, "glide-scale commands beyond it"
-    assert (thr >= 0.99).mean() > 0.01, "full thrust"
+    assert (thr >= 0.99).mean() > 0.01, "full thrust at the thrusters"
+    # full thrust along an axis, as the mixer delivers it (it scales a group down by its largest
+    # output, so saturated thrusters alone do not make the hull reach its top speed)
+    along = np.abs(unmix(mix(body))[:, :3]).max(axis=1)
+    assert (along >= 0.9).mean() > 0.01, "full thrust along a translational axis"
     assert ((thr > 0) & (thr < DEAD_BAND)).mean() > 0.05, "dead band at the thrusters too"
 
 
@@ -166,6 +170,33 @@ def test_a_collection_from_before_blind_flights_keeps_its_settings():
         CollectConfig(counts={"blind": 1})
 
 
+def test_blind_flights_record_their_bundle_by_identity_not_by_path(tmp_path):
+    manifest = json.loads((BUNDLE / "manifest.json").read_text())
+    for name, m in (("a", manifest), ("b", {**manifest, "created_utc": "another time", "code_revision": "x"}),
+                    ("recalibrated", {**manifest, "trust": {**manifest["trust"], "kappa": 1.0}})):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "manifest.json").write_text(json.dumps(m))
+
+    def cfg(folder):
+        return _make(counts={"play_ou": 1, "blind": 1}, blind_bundle=str(folder))
+
+    a = cfg(tmp_path / "a")
+    assert "blind_bundle" not in a.settings() and len(a.settings()["blind_bundle_identity"]) == 64
+    # where it lies, by whichever path, and when it was exported change nothing
+    assert a.settings() == cfg((tmp_path / "a").resolve()).settings() == cfg(tmp_path / "b").settings()
+    assert plan_fingerprint(a) == plan_fingerprint(cfg(tmp_path / "b"))
+    # another trust calibration flies other commands: another identity
+    assert a.settings() != cfg(tmp_path / "recalibrated").settings()
+    # a collection whose settings named the bundle by path is refused by name, not silently re-flown
+    out = tmp_path / "old"
+    out.mkdir()
+    old = {k: v for k, v in a.settings().items() if k != "blind_bundle_identity"}
+    (out / "generator.json").write_text(json.dumps({**old, "blind_bundle": "runs/w/bundle-stage1",
+                                                    "blind_bundle_files_sha256": "0" * 64}))
+    with pytest.raises(SettingsMismatchError, match="by path"):
+        collect(out, a, progress=False)
+
+
 def test_extend_adds_episodes_and_keeps_the_old_ones(tmp_path, reference):
     for p in list(reference.glob("*.npz")) + [reference / "generator.json"]:
         (tmp_path / p.name).write_bytes(p.read_bytes())
@@ -192,7 +223,7 @@ def test_extend_adds_episodes_and_keeps_the_old_ones(tmp_path, reference):
     flight = next(e for e in es.episodes if e.name == "blind_00000")
     assert flight.kind == "blind" and np.isfinite(flight.states[:, L.StateLayout.velocity]).all()
     settings = json.loads((tmp_path / "generator.json").read_text())
-    assert settings == more.settings() and len(settings["blind_bundle_files_sha256"]) == 64
+    assert settings == more.settings() and len(settings["blind_bundle_identity"]) == 64
     with pytest.raises(SettingsMismatchError):  # fewer episodes than the folder holds is no extension
         collect(tmp_path, _make(), progress=False, extend=True)
 

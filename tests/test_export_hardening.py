@@ -315,7 +315,7 @@ def test_write_bundle_refuses_no_candidates_before_the_graphs(tmp_path, monkeypa
 
 def _fake_job(args):
     """A synthetic episode in place of the simulator (collect's bookkeeping is under test)."""
-    _settings, name, kind, trial, out = args
+    _settings, name, kind, trial, out, _bundle = args
     e = synthetic_episodes(1, 60, L.FULL.dim, seed=trial).episodes[0]
     C.write_atomic(Path(out) / f"{name}.npz", {"states": e.states, "commands": e.commands, "kind": kind,
                                                "closure_steps": e.closure_steps, "closure_held": e.closure_held})
