@@ -39,6 +39,7 @@ if mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pragma: no cover - depends on impo
 
 log = logging.getLogger(__name__)
 MAX_DATAGRAMS_PER_POLL = 256  #: bound on work per poll: a flood cannot starve the caller's loop
+STATUSTEXT_BYTES = 50  #: STATUSTEXT's text field; longer texts go in chunks (send_statustext)
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,7 @@ class Link:
     def __init__(self, config: LinkConfig, conn: Any | None = None, clock: Callable[[], float] = time.monotonic):
         self.config = config
         self._clock = clock
+        self._text_id = 0  #: the last chunked STATUSTEXT's id
         try:
             self.conn = conn or mavutil.mavlink_connection(
                 config.url, baud=config.baud, source_system=config.source_system,
@@ -210,7 +212,19 @@ class Link:
                                                     mavlink.MAV_STATE_ACTIVE, 3))
 
     def send_statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        self.send(mavlink.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50]))
+        """STATUSTEXT; a text longer than the field's 50 bytes goes as MAVLink 2 chunks (one ``id``,
+        ``chunk_seq`` 0, 1, ..., the last chunk shorter than 50 bytes: an empty one after a text of a
+        multiple of 50), which ground stations put back together, rather than cut at 50 bytes."""
+        raw = text.encode("ascii", "replace")
+        if len(raw) <= STATUSTEXT_BYTES:
+            self.send(mavlink.MAVLink_statustext_message(severity, raw))
+            return
+        self._text_id = self._text_id % 65535 + 1  # 0 is "the only chunk"
+        chunks = [raw[i: i + STATUSTEXT_BYTES] for i in range(0, len(raw), STATUSTEXT_BYTES)]
+        if len(chunks[-1]) == STATUSTEXT_BYTES:
+            chunks.append(b"")
+        for seq, chunk in enumerate(chunks[:256]):  # chunk_seq is a uint8
+            self.send(mavlink.MAVLink_statustext_message(severity, chunk, self._text_id, seq))
 
     def command_long(self, command: int, params: tuple[float, ...], name: str) -> Any:
         """Send a COMMAND_LONG and wait for its ACK (with retries); raises unless ACCEPTED."""

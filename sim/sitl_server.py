@@ -158,6 +158,7 @@ class Sitl:
         self.trace: deque[StepRecord] = deque(maxlen=c.trace_len)
         self.truth_log: list = [info["truth"]] if c.record_truth else []
         self.statustexts: deque[tuple[float, str]] = deque(maxlen=1000)  #: from the companion/GCS
+        self._text_chunks: dict[tuple[int, int], dict[int, str]] = {}  #: chunked STATUSTEXT being put together
         self.control_messages = 0  #: RC override / MANUAL_CONTROL handled
         self.dvl_reports_sent = 0  #: DVL reports that reached a client
         self.overruns = 0  #: real time: control steps that started late by more than one tick
@@ -235,11 +236,27 @@ class Sitl:
                     self.thruster_log.append((time.monotonic(), pwm))
                     self._last_pwm = pwm
         elif kind == "STATUSTEXT":
-            text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
-            self.statustexts.append((self.clock(), text.rstrip("\x00")))
+            self._statustext(msg)
             if ep is self.companion and self.gcs is not None and self.gcs.peer is not None:
                 # as received, with the companion's ids (and signature)
                 self.gcs.sendto(bytes(msg.get_msgbuf()), self.gcs.peer)
+
+    def _statustext(self, msg) -> None:
+        """Record a STATUSTEXT, a chunked one (MAVLink 2 ``id`` ≠ 0) once its last chunk (shorter than
+        the field) is in, as a ground station shows it."""
+        text = (msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")).rstrip("\x00")
+        text_id = int(getattr(msg, "id", 0) or 0)
+        if not text_id:
+            self.statustexts.append((self.clock(), text))
+            return
+        key = (msg.get_srcSystem(), text_id)
+        parts = self._text_chunks.setdefault(key, {})
+        parts[int(getattr(msg, "chunk_seq", 0) or 0)] = text
+        if len(text.encode("ascii", "replace")) < 50:  # the last chunk
+            del self._text_chunks[key]
+            self.statustexts.append((self.clock(), "".join(parts[i] for i in sorted(parts))))
+        elif len(self._text_chunks) > 16:  # a sender that never finishes: forget the oldest
+            del self._text_chunks[next(iter(self._text_chunks))]
 
     # --- physics ------------------------------------------------------------------------------
     def _sample_command(self) -> np.ndarray:

@@ -51,6 +51,18 @@ def test_ground_station_sees_a_submarine_arms_and_drives_the_realtime_sitl():
                 link.send_statustext("AQW hello from the companion")
                 text = recv_until(gcs, "STATUSTEXT", lambda m: "hello" in m.text)
                 assert text is not None and text.get_srcSystem() == 255 and text.get_srcComponent() == 191
+                assert text.id == 0  # one chunk
+                # longer than the field's 50 bytes: MAVLink 2 chunks, put back together (as QGroundControl does)
+                long = "AQW plan rejected (state or history non-finite or out of range) " + "x" * 36
+                assert len(long) == 100
+                link.send_statustext(long)
+                chunks = [recv_until(gcs, "STATUSTEXT", lambda m: m.id != 0) for _ in range(3)]
+                assert [c.chunk_seq for c in chunks] == [0, 1, 2] and len({c.id for c in chunks}) == 1
+                assert "".join(c.text for c in chunks) == long and chunks[-1].text == ""
+                deadline = time.monotonic() + 2.0
+                while time.monotonic() < deadline and long not in [t for _, t in sitl.statustexts]:
+                    time.sleep(0.05)
+                assert long in [t for _, t in sitl.statustexts]
             finally:
                 link.close()
     finally:
