@@ -90,7 +90,9 @@ class ProgramFeed:
             goal_velocity_body_m_s=np.asarray(step.goal_velocity_body_m_s, np.float64),
             dvl_valid=bool(dvl_valid),
             object_visible=self.has_object and bool(np.all(np.isfinite(state[FULL.object_pos]))),
-            goal_changed=bool(step.advanced),
+            # the program moved on at this step, or since the last decision (a decision asked at the
+            # tick it advanced can come later, when the bridge's decision worker was busy then)
+            goal_changed=bool(step.advanced) or (self.goal_key is not None and step.index != self.goal_key[0]),
             goal_yaw_error_rad=float(step.yaw_error_rad) if step.kind in HEADING_GOALS and step.goal_yaw_rad is not None
             else None,
             goal_moving=step.kind in MOVING_GOALS)

@@ -41,30 +41,32 @@ class WaypointGoal:
     def __init__(self, waypoints_ned_m, v_max_m_s: float = 0.25) -> None:
         self.waypoints = np.atleast_2d(np.asarray(waypoints_ned_m, dtype=np.float64))
         self.v_max, self.index = v_max_m_s, 0
-        self._last = np.zeros(3)
+        self._world = np.zeros(3)  # the last v_g in NED
 
     @property
     def done(self) -> bool:
         return self.index >= len(self.waypoints)
 
     def update(self, position_ned_m, yaw_rad: float) -> tuple[np.ndarray, bool]:
-        """(v_g body (3,), goal changed). Without a position the last v_g is kept."""
+        """(v_g body (3,), goal changed). Without a position the last v_g is kept in NED, so it is
+        still turned with the hull's present yaw (held in the body frame it would turn with the hull,
+        and a hull that turned half round would be driven away from the goal); without a yaw, zero."""
+        if not math.isfinite(yaw_rad):
+            return np.zeros(3), False
         p = np.asarray(position_ned_m, dtype=np.float64)
-        if not np.all(np.isfinite(p)) or not math.isfinite(yaw_rad):
-            return self._last, False
         changed = False
-        while not self.done and np.linalg.norm(self.waypoints[self.index] - p) <= REACH_M:
-            self.index += 1
-            changed = True
-        if self.done:
-            self._last = np.zeros(3)
-            return self._last, changed
-        d = self.waypoints[self.index] - p
-        n = float(np.linalg.norm(d))
-        v = d / n * min(self.v_max, n / ARRIVAL_TIME_S)
-        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-        self._last = np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])  # level-hull body frame
-        return self._last, changed
+        if np.all(np.isfinite(p)):
+            while not self.done and np.linalg.norm(self.waypoints[self.index] - p) <= REACH_M:
+                self.index += 1
+                changed = True
+            if self.done:
+                self._world = np.zeros(3)
+            else:
+                d = self.waypoints[self.index] - p
+                n = float(np.linalg.norm(d))
+                self._world = d / n * min(self.v_max, n / ARRIVAL_TIME_S)
+        v, c, s = self._world, math.cos(yaw_rad), math.sin(yaw_rad)
+        return np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]]), changed  # level-hull body frame
 
 
 def pad_to_full(vehicle_rows: np.ndarray) -> np.ndarray:
@@ -97,8 +99,10 @@ class _PlannerSource:
         return self.monitor.health is Health.DEGRADED
 
     def _plan(self, d, commands: np.ndarray, started: float, then: np.ndarray | None = None):
-        """``started``: time.perf_counter when the source was called; the deadline counts from there
-        (the decision and this source's own work before and after it). ``then``: the plan's steps
+        """``started``: time.perf_counter when the bridge asked (DecisionInput.requested_s); the
+        deadline counts from there, as the bridge's wait does (a request that waited for an
+        ``idle()`` piece already running, the decision, this source's own work before and after
+        it), so every plan the bridge drops as late is a miss here too. ``then``: the plan's steps
         after ``commands`` (the decision's plan[K:]), which the bridge continues with if the next
         plan is late (the missed-deadline rule, aquawam_edge.budgets); none for a rejected plan."""
         from firmware_bridge.bridge import Plan
@@ -107,7 +111,7 @@ class _PlannerSource:
         self.modes[d.mode] = self.modes.get(d.mode, 0) + 1
         took_s = time.perf_counter() - started
         health = self.monitor.record(d.timings, missed=took_s > self.deadline_s)
-        events = (f"aquawam: plan rejected ({d.reason})",) if d.mode == "rejected" else ()
+        events = (f"plan rejected ({d.reason})",) if d.mode == "rejected" else ()
         rejected = d.mode == "rejected"
         return Plan(np.asarray(commands, np.float32), fresh=not rejected, degraded=health is Health.DEGRADED,
                     events=events, then=None if rejected or then is None else np.asarray(then, np.float32))
@@ -138,24 +142,37 @@ class _PlannerSource:
 
 
 class RuntimeSource(_PlannerSource):
-    """The bridge's decision source: ``DecisionInput`` → Algorithm 1 → ``Plan`` (K commands)."""
+    """The bridge's decision source: ``DecisionInput`` → Algorithm 1 → ``Plan`` (K commands).
+
+    Every tick (``observe_tick``) the state goes into a :class:`ProgramFeed`, whose history rows are
+    the networks' (s_τ, a_τ), τ = t−16 … t−1, a_τ the command applied after s_τ; the bridge's own
+    rows (``DecisionInput.history``) pair each state with the command before it and end at s_t,
+    one tick later than the networks were trained on. A decision reads its own tick's snapshot."""
 
     def __init__(self, planner: Planner, goal: WaypointGoal, monitor: LatencyMonitor | None = None,
                  deadline_s: float = 0.05) -> None:
         super().__init__(planner, monitor, deadline_s)
         self.goal = goal
+        self.feed = ProgramFeed(planner, has_object=False)
         self._last_t: float | None = None  # the bridge clock at the last decision's state
 
+    def observe_tick(self, st):
+        from firmware_bridge.bridge import TickNote
+
+        self.feed.observe(pad_to_full(st.vehicle_vector()[None])[0], applied_command=st.last_command)
+        return TickNote(False, (self.feed.state.copy(), self.feed.history.copy()))
+
     def __call__(self, inp):
-        started = time.perf_counter()
+        started = inp.requested_s
         st = inp.state
         roll, pitch, yaw = st.attitude_rad
-        if not all(math.isfinite(a) for a in (roll, pitch, yaw)):
-            return None  # no attitude: no plan, the bridge's failsafe acts
+        if inp.context is None or not all(math.isfinite(a) for a in (roll, pitch, yaw)):
+            return None  # not observed, or no attitude: no plan, the bridge's failsafe acts
+        state, history = inp.context
         vg, changed = self.goal.update(st.position_ned_m, yaw)
         dt = st.t_s - self._last_t if self._last_t is not None else layout.K * layout.DT_S
         self._last_t = st.t_s
-        obs = Observation(state=pad_to_full(st.vehicle_vector()[None])[0], history=pad_to_full(inp.history),
+        obs = Observation(state=state, history=history,
                           attitude_rad=np.array([roll, pitch, yaw]), goal_velocity_body_m_s=vg,
                           dvl_valid=bool(st.dvl_valid), goal_changed=changed, dt_s=dt)
         d = self.planner.decide(obs)
@@ -236,13 +253,15 @@ class ProgramSource(_PlannerSource):
         elif self.step is not None:
             self.holds += 1
             self.step = replace(self.step, advanced=False)
+            if np.all(np.isfinite(att)) and not self.step.done:  # the held goal, seen from the hull as it is now
+                self.step = self.program.reorient(self.step, quat_from_rpy(att))
         if self.step is None or not np.all(np.isfinite(att)):
             return TickNote(False, None)  # nothing to plan from yet: no plan, the bridge's failsafe acts
         obs = self.feed.observation(self.step, att, st.dvl_valid, copy=True)
         return TickNote(self.feed.goal_changed(self.step), (self.step, obs, st.last_command.copy()))
 
     def __call__(self, inp):
-        started = time.perf_counter()
+        started = inp.requested_s
         if inp.context is None:
             return None
         step, obs, last = inp.context
@@ -287,6 +306,17 @@ def build_program_source(bundle: str | os.PathLike, task: str, trial: int = 0,
     return ProgramSource(planner, TaskProgram(spec.subgoals, gripper_offset_body_m=planner.config.gripper_in_body_m))
 
 
+def _v_max(text: str) -> float:
+    """--v-max: positive and no faster than the runtime takes a velocity to be (InputBounds): a
+    goal velocity beyond it would have every plan rejected as out of range."""
+    from aquawam_edge.validation import InputBounds
+
+    v, top = positive_float(text), InputBounds().velocity_m_s
+    if v > top:
+        raise argparse.ArgumentTypeError(f"at most {top:g} m/s (the runtime's bound on a velocity), got {text!r}")
+    return v
+
+
 def _point(text: str) -> tuple[float, float, float]:
     vals = tuple(float(x) for x in text.split(","))
     if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
@@ -296,7 +326,9 @@ def _point(text: str) -> tuple[float, float, float]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", default="udpout:127.0.0.1:14551", help="pymavlink URL of the vehicle")
-    p.add_argument("--dvl", default="127.0.0.1:16171", help="A50 DVL HOST:PORT, or 'none'")
+    p.add_argument("--dvl", default="127.0.0.1:16171",
+                   help="A50 DVL HOST:PORT, or 'none': no DVL, so every decision is a blind one (the velocity "
+                        "estimator's, §3.5: the autopilot's EKF velocity is not taken for a DVL's)")
     p.add_argument("--bundle", default=str(Path(__file__).resolve().parents[1] / "models" / "aquawam-v1"))
     p.add_argument("--mode", choices=("pilot", "thrusters"), default=None,
                    help="how commands go out: pilot input (stock ArduSub) or thruster passthrough; default "
@@ -306,8 +338,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     goal.add_argument("--waypoint", type=_point, action="append", help="N,E,D (m); repeat in order")
     goal.add_argument("--task", default=None, help="fly this benchmark task's program (e.g. 'pick red shallow'); "
                       "the vehicle must be the SITL of the same task and trial (`aquawam sitl --task`)")
-    p.add_argument("--trial", type=count, default=0, help="trial of --task")
-    p.add_argument("--v-max", type=positive_float, default=0.25, help="speed cap of the goal velocity (m/s), --waypoint")
+    p.add_argument("--trial", type=count, default=None, help="trial of --task (default 0)")
+    p.add_argument("--v-max", type=_v_max, default=None,
+                   help="speed cap of the goal velocity (m/s), --waypoint (default 0.25; a task's program has its own)")
     p.add_argument("--duration", type=seconds, default=math.inf, help="seconds to fly")
     p.add_argument("--arm", action="store_true", help="arm and set MANUAL (otherwise the pilot must)")
     p.add_argument("--signing-key", default=None, help="32-byte MAVLink 2 signing key file")
@@ -333,6 +366,10 @@ def run(args: argparse.Namespace) -> int:
         from sim.tasks.registry import UnknownTaskError
 
         unknown_task = (UnknownTaskError,)
+    if args.task is not None and args.v_max is not None:
+        raise SystemExit("aquawam run: --v-max is for --waypoint; a task's program sets its own speed caps")
+    if args.task is None and args.trial is not None:
+        raise SystemExit("aquawam run: --trial is for --task")
     dvl_at = None if args.dvl == "none" else _host_port(args.dvl)
     try:
         link_config = LinkConfig(args.connect, signing_key_path=args.signing_key)
@@ -346,11 +383,11 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"aquawam run: --json {args.json}: not a file path that can be written")  # before flying
     try:  # what an operator can get wrong: the bundle, the task, the key, the vehicle's address
         if args.task is not None:
-            source = build_program_source(args.bundle, args.task, args.trial, args.shards)
+            source = build_program_source(args.bundle, args.task, args.trial or 0, args.shards)
             config = BridgeConfig(command=CommandConfig(mode=args.mode or "thrusters"), depth=depth,
                                   telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ)
         else:
-            source = build_source(args.bundle, args.waypoint, args.v_max, args.shards)
+            source = build_source(args.bundle, args.waypoint, 0.25 if args.v_max is None else args.v_max, args.shards)
             config = BridgeConfig(command=CommandConfig(mode=args.mode or "pilot"), depth=depth)
         dvl = None if dvl_at is None else DvlClient(*dvl_at)
         bridge = Bridge(Link(link_config), source, config, dvl=dvl)
@@ -380,7 +417,7 @@ def run(args: argparse.Namespace) -> int:
         report["dvl"] = {"reconnects": dvl.reconnects, "disconnects": dvl.disconnects,
                          "connect_failures": dvl.connect_failures}
     if args.task is not None:
-        report["program"] = {"task": args.task, "trial": args.trial, "advances": source.advances,
+        report["program"] = {"task": args.task, "trial": args.trial or 0, "advances": source.advances,
                              "subgoals": len(source.program.subgoals)}
     else:
         report["waypoints_reached"], report["waypoints"] = source.goal.index, len(source.goal.waypoints)

@@ -118,6 +118,8 @@ class DecisionInput:
     state: VehicleState
     history: np.ndarray
     context: Any = None  #: what the source's observe_tick returned in TickNote.context at this tick
+    #: time.perf_counter when the bridge asked: its wait for the plan (decision_wait_s) counts from here
+    requested_s: float = field(default_factory=time.perf_counter)
 
 
 @dataclass(frozen=True)

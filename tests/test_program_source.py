@@ -122,6 +122,37 @@ def test_without_a_position_the_program_holds_its_step():
     assert src.holds == 1 and note.context[0].index == 0 and not note.context[0].advanced
 
 
+def test_a_held_step_turns_with_the_hull():
+    # "pick red shallow": the first sub-goal's v_g and heading error from the pose at yaw 0.3
+    src = _source()
+    first = src.observe_tick(_state(0.0, yaw=0.3)).context[0]
+    assert np.linalg.norm(first.goal_velocity_world_m_s) > 0.01
+    for yaw in (1.0, 2.0, -3.0):  # the position is lost and the hull turns
+        held = src.observe_tick(_state(0.1, position=(math.nan, math.nan, 7.0), yaw=yaw)).context[0]
+        r = quat_to_matrix(quat_from_rpy((0.0, 0.0, yaw)))
+        np.testing.assert_allclose(held.goal_velocity_world_m_s, first.goal_velocity_world_m_s)
+        np.testing.assert_allclose(r @ held.goal_velocity_body_m_s, first.goal_velocity_world_m_s, atol=1e-12)
+        expect = src.program.subgoals[0].yaw_error_rad(yaw) if src.program.subgoals[0].heading_rad is not None \
+            else (0.0 if first.goal_yaw_rad is None else float(np.angle(np.exp(1j * (first.goal_yaw_rad - yaw)))))
+        assert held.yaw_error_rad == pytest.approx(expect)
+    assert src.holds == 3
+
+
+def test_a_decision_after_the_program_moved_on_is_told_the_goal_changed():
+    # the program advances at a tick whose decision request found the bridge's worker busy; the
+    # decision asked a tick later (``advanced`` false by then) is still the first on the new goal
+    from aquawam_edge.feed import ProgramFeed
+
+    feed = ProgramFeed(_planner())
+    feed.observe(np.zeros(layout.FULL.dim, np.float32))
+    step0 = src_step = _source().observe_tick(_state(0.0)).context[0]
+    assert feed.observation(step0, np.zeros(3), True).goal_changed is False  # the first decision: no old goal
+    feed.goal_key = (step0.index, step0.lift, step0.release)  # as decide() records it
+    later = replace(src_step, index=step0.index + 1, advanced=False)
+    assert feed.observation(later, np.zeros(3), True).goal_changed is True
+    assert feed.observation(replace(later, index=step0.index), np.zeros(3), True).goal_changed is False
+
+
 def test_no_attitude_no_plan():
     src = _source()
     st = replace(_state(0.0), attitude_rad=(math.nan,) * 3)

@@ -34,6 +34,54 @@ def test_goal_keeps_last_velocity_without_position():
     assert not changed
 
 
+def test_without_a_position_the_goal_stays_put_in_the_world_as_the_hull_turns():
+    g = WaypointGoal([(0.0, -5.0, 1.0)])  # due west
+    v, _ = g.update((0.0, 0.0, 1.0), 0.0)
+    np.testing.assert_allclose(v, [0.0, -0.25, 0.0], atol=1e-12)
+    for yaw, body in ((np.pi / 2, [-0.25, 0.0, 0.0]), (np.pi, [0.0, 0.25, 0.0]), (-np.pi / 2, [0.25, 0.0, 0.0])):
+        v, changed = g.update((np.nan, np.nan, np.nan), yaw)  # facing east the goal is astern, ...
+        np.testing.assert_allclose(v, body, atol=1e-12)
+        assert not changed
+    v, _ = g.update((0.0, 0.0, 1.0), np.nan)
+    assert np.all(v == 0)  # no heading, no direction
+
+
+def _tick_state(t: int) -> VehicleState:
+    """A state and an applied command that name their tick t."""
+    cmd = layout.neutral_command()
+    cmd[0] = 0.01 * (t - 1)  # the command sent at tick t − 1, applied after s_{t-1}
+    return VehicleState(t_s=0.1 * t, armed=True, mode="MANUAL", vehicle_age_s=0.0, attitude_rad=(0.0, 0.0, 0.0),
+                        angular_rate_rad_s=(0.0, 0.0, 0.0), accel_body_m_s2=(0.0, 0.0, -9.81), depth_m=float(t),
+                        altitude_m=3.0, velocity_body_m_s=(0.1, 0.0, 0.0), dvl_valid=True,
+                        position_ned_m=(0.0, 0.0, 5.0), velocity_ned_m_s=(0.1, 0.0, 0.0), last_command=cmd)
+
+
+def test_the_waypoint_runtime_reads_the_history_the_networks_were_trained_on():
+    # rows (s_τ, a_τ), τ = t−16 … t−1, a_τ applied after s_τ (export.models, feed.ProgramFeed); the
+    # bridge's own rows pair s_τ with a_{τ−1} and end at s_t
+    seen = []
+
+    class _Planner(SimpleNamespace):
+        def decide(self, obs):
+            seen.append(obs)
+            return SimpleNamespace(timings=SimpleNamespace(total_ms=1.0), mode="cruise", reason="",
+                                   commands=np.zeros((5, 13), np.float32), plan=np.zeros((20, 13), np.float32))
+
+    source = RuntimeSource(_Planner(), WaypointGoal([(50.0, 0.0, 5.0)]))
+    for t in range(30):
+        note = source.observe_tick(_tick_state(t))
+    from firmware_bridge.bridge import DecisionInput
+
+    st = _tick_state(29)
+    source(DecisionInput(st, np.zeros((16, 32), np.float32), note.context))
+    obs = seen[-1]
+    depth = layout.FULL.depth
+    assert obs.state[depth] == 29.0
+    np.testing.assert_array_equal(obs.history[:, depth], np.arange(13, 29))  # s_13 … s_28
+    np.testing.assert_allclose(obs.history[:, layout.FULL.dim], 0.01 * np.arange(13, 29))  # a_13 … a_28
+    assert np.isnan(obs.history[:, layout.FULL.object_pos]).all()
+
+
 def testpad_to_full_pad_the_arm_at_ready_and_the_object_unseen():
     rows = np.arange(5 * 32, dtype=np.float32).reshape(5, 32)
     out = pad_to_full(rows)
@@ -109,21 +157,42 @@ class _TextLink:
         self.texts.append(text)
 
 
+def _level_state() -> VehicleState:
+    return VehicleState(t_s=0.0, armed=True, mode="MANUAL", vehicle_age_s=0.0, attitude_rad=(0.0, 0.0, 0.0),
+                        angular_rate_rad_s=(0.0, 0.0, 0.0), accel_body_m_s2=(0.0, 0.0, -9.81), depth_m=5.0,
+                        altitude_m=3.0, velocity_body_m_s=(0.1, 0.0, 0.0), dvl_valid=True,
+                        position_ned_m=(0.0, 0.0, 5.0), velocity_ned_m_s=(0.1, 0.0, 0.0))
+
+
+def test_a_request_that_waited_for_an_idle_piece_is_a_miss_as_the_bridge_counts_it():
+    planner = Planner(ToyPredictor(19), ToyPredictor(35), play_library(16))
+    planner.prepare = lambda pending=None: time.sleep(0.2) or True  # one long piece of next-decision work
+    source = RuntimeSource(planner, WaypointGoal([(50.0, 0.0, 5.0)]))
+    bridge = Bridge(_TextLink(), source)
+    st = _level_state()
+    try:
+        for _ in range(5):  # 3 warm-up decisions, then on time (each after the last one's piece ended)
+            bridge._decide(st, source.observe_tick(st).context)
+            time.sleep(0.3)
+        assert bridge.late_plans == 0
+        bridge._decide(st, source.observe_tick(st).context)  # on time; its idle piece starts
+        bridge._decide(st, source.observe_tick(st).context)  # taken when the piece ends: late for the bridge
+        time.sleep(0.4)
+        assert source.monitor.misses >= bridge.late_plans >= 1
+    finally:
+        bridge.worker.close()
+
+
 def test_a_runtime_whose_every_plan_is_late_still_reports_degraded():
     source = RuntimeSource(Planner(_Slow(19), ToyPredictor(35), play_library(16)), WaypointGoal([(50.0, 0.0, 5.0)]))
     link = _TextLink()
     bridge = Bridge(link, source)
-    st = VehicleState(t_s=0.0, armed=True, mode="MANUAL", vehicle_age_s=0.0, attitude_rad=(0.0, 0.0, 0.0),
-                      angular_rate_rad_s=(0.0, 0.0, 0.0), accel_body_m_s2=(0.0, 0.0, -9.81), depth_m=5.0,
-                      altitude_m=3.0, velocity_body_m_s=(0.1, 0.0, 0.0), dvl_valid=True,
-                      position_ned_m=(0.0, 0.0, 5.0), velocity_ned_m_s=(0.1, 0.0, 0.0))
-    row = np.concatenate([st.vehicle_vector(), st.last_command]).astype(np.float32)
-    bridge.history = lambda: np.tile(row, (16, 1))
+    st = _level_state()
     try:
         for _ in range(7):  # 3 warm-up decisions, then misses only
-            bridge._decide(st)
+            bridge._decide(st, source.observe_tick(st).context)  # as a tick asks
             time.sleep(0.1)  # the late plan lands before the next request
-        bridge._decide(st)
+        bridge._decide(st, source.observe_tick(st).context)
         assert bridge.late_plans == 8 and source.monitor.misses >= 4 and source.degraded
         assert [t for t in link.texts if "DEGRADED" in t] == ["AQW DEGRADED: missed decision deadlines"]
     finally:
@@ -139,10 +208,25 @@ def test_bad_run_arguments_are_refused_by_name():
     add_arguments(p)
     for bad in (["--waypoint", "nan,0,0"], ["--waypoint", "1,2,3", "--v-max", "0"],
                 ["--waypoint", "1,2,3", "--v-max", "inf"], ["--waypoint", "1,2,3", "--duration", "-1"],
-                ["--task", "pick red shallow", "--trial", "-1"]):
+                ["--task", "pick red shallow", "--trial", "-1"],
+                ["--waypoint", "1,2,3", "--v-max", "5"]):  # beyond the runtime's 3 m/s: every plan rejected
         with pytest.raises(argparse.ArgumentError):
             p.parse_args(bad)
     assert p.parse_args(["--waypoint", "1,2,3", "--duration", "inf"]).duration == float("inf")
+    assert p.parse_args(["--waypoint", "1,2,3", "--v-max", "3"]).v_max == 3.0
+
+
+def test_run_refuses_an_argument_its_goal_would_ignore():
+    import argparse
+
+    from aquawam_edge.run_cli import add_arguments, run
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    with pytest.raises(SystemExit, match="--v-max is for --waypoint"):
+        run(p.parse_args(["--task", "pick red shallow", "--v-max", "0.1"]))
+    with pytest.raises(SystemExit, match="--trial is for --task"):
+        run(p.parse_args(["--waypoint", "1,2,3", "--trial", "2"]))
 
 
 def test_run_with_a_missing_bundle_or_a_bad_dvl_port_exits_with_a_message_not_a_traceback(tmp_path):

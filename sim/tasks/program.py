@@ -8,7 +8,7 @@ says whether the gripper is within reach of the object (10 cm) and advances by t
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -40,6 +40,14 @@ def grasp_approach(displacement_ned_m: np.ndarray) -> np.ndarray:
     if np.hypot(e[0], e[1]) > HOVER_ALIGN_M:
         e[2] -= HOVER_ABOVE_M
     return e
+
+
+def _yaw_error(goal, goal_yaw: float | None, yaw: float) -> float:
+    """The heading error of ``goal`` at ``yaw``: its own heading's (folded by the object's symmetry),
+    else toward ``goal_yaw`` (the way to the goal, the boat's heading), else none."""
+    if goal.heading_rad is not None:
+        return goal.yaw_error_rad(yaw)
+    return 0.0 if goal_yaw is None else float(np.angle(np.exp(1j * (goal_yaw - yaw))))
 
 
 @dataclass(frozen=True)
@@ -123,6 +131,16 @@ class TaskProgram:
             step = self._evaluate(pos, rot, yaw, grip, t_s, object_position_ned_m, gripper_closed, True)
         return step
 
+    def reorient(self, step: ProgramStep, quat_wxyz) -> ProgramStep:
+        """``step`` held (no position to update from) and seen from the hull's attitude now: the body
+        frame's v_g and the heading error follow the hull as it turns; the goal, the displacement and
+        the NED v_g stay what they were."""
+        if step.done:
+            return step
+        yaw = yaw_from_quat(quat_wxyz)
+        return replace(step, goal_velocity_body_m_s=quat_to_matrix(quat_wxyz).T @ step.goal_velocity_world_m_s,
+                       yaw_error_rad=_yaw_error(self.subgoals[step.index], step.goal_yaw_rad, yaw))
+
     def _met(self, step: ProgramStep, t_s: float, gripper_closed: bool) -> bool:
         goal = self.subgoals[self.index]
         rule = goal.rule
@@ -179,8 +197,7 @@ class TaskProgram:
         within = goal.kind in ("grasp", "deliver") and dist <= rule.reach_m
         if goal.kind == "deliver" and within:
             release = True
-        yaw_err = goal.yaw_error_rad(yaw) if goal.heading_rad is not None else (
-            0.0 if goal_yaw is None else float(np.angle(np.exp(1j * (goal_yaw - yaw)))))
+        yaw_err = _yaw_error(goal, goal_yaw, yaw)
         return ProgramStep(
             index=self.index,
             kind=goal.kind,
