@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from aquawam_edge.bundle import load_bundle
+from aquawam_edge.cli_args import count, positive_float, positive_int
 from aquawam_edge.graph_split import split_at_history
 from aquawam_edge.layout import H, K
 from benchmarks.latency import stats
@@ -191,10 +192,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.host_wake", description=__doc__.splitlines()[0])
     p.add_argument("--bundle", type=Path, default=ROOT / "models" / "aquawam-v1")
     p.add_argument("--dim", type=int, choices=(19, 35), default=19)
-    p.add_argument("--batch", type=int, default=128)
-    p.add_argument("--runs", type=int, default=200, help="timed calls per mode (default 200)")
-    p.add_argument("--warmup", type=int, default=20)
-    p.add_argument("--gaps-ms", type=float, nargs="+", default=[0.5, 2.0, 10.0],
+    p.add_argument("--batch", type=positive_int, default=128)
+    p.add_argument("--runs", type=positive_int, default=200, help="timed calls per mode (default 200)")
+    p.add_argument("--warmup", type=count, default=20)
+    p.add_argument("--gaps-ms", type=positive_float, nargs="+", default=[0.5, 2.0, 10.0],
                    help="pauses before a call, slept and spun (default 0.5 2 10)")
     p.add_argument("--json", type=Path, help="write the results here")
     a = p.parse_args(argv)

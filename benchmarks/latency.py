@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from aquawam_edge.atomic import atomic_write_text
-from aquawam_edge.cli_args import count, nonnegative_float, positive_int
+from aquawam_edge.cli_args import count, file_under, nonnegative_float, positive_int
 from aquawam_edge.layout import (COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, FULL, HISTORY, READY_POSE, VEHICLE, H, K,
                                  neutral_command)
 from benchmarks.machine import machine_info, matmul_peak_gflops, predictor_flops
@@ -57,6 +57,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BATCHES = (1, 32, 128, 256, 512, 1024)
 #: Workloads also timed with onnxruntime alone (no torch call between its calls, as on a vehicle).
 ALONE = ("cruise_decision", "pulse_decision", "imagine_b128")
+RUNS, WARMUP = 200, 20
 QUICK_RUNS, QUICK_WARMUP = 20, 3
 PARITY_TOL = 1e-3  #: max |onnxruntime − torch| over imagine(), state units, for the torch column to count
 GRAVITY_M_S2 = 9.80665
@@ -65,9 +66,12 @@ GRAVITY_M_S2 = 9.80665
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bundle", type=Path, default=None,
                    help="model bundle (default: the shipped one in models/, else a random full-size one in a temp dir)")
-    p.add_argument("--runs", type=positive_int, default=200, help="timed runs per workload and framework (default 200)")
-    p.add_argument("--warmup", type=count, default=20, help="untimed runs first (default 20)")
-    p.add_argument("--quick", action="store_true", help=f"CI: {QUICK_RUNS} runs, {QUICK_WARMUP} warm-up")
+    p.add_argument("--runs", type=positive_int, default=None,
+                   help=f"timed runs per workload and framework (default {RUNS}; {QUICK_RUNS} with --quick)")
+    p.add_argument("--warmup", type=count, default=None,
+                   help=f"untimed runs first (default {WARMUP}; {QUICK_WARMUP} with --quick)")
+    p.add_argument("--quick", action="store_true",
+                   help=f"CI: {QUICK_RUNS} runs, {QUICK_WARMUP} warm-up (unless --runs / --warmup say otherwise)")
     p.add_argument("--threads", type=positive_int, default=2,
                    help="cores each framework gets: torch's threads, onnxruntime's shards (default 2)")
     p.add_argument("--shards", type=positive_int, default=None,
@@ -88,7 +92,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "see measure())")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
     p.add_argument("--guard", action="store_true",
-                   help="exit 3 if onnxruntime's imagine at B=128 p50 is slower than torch eager's in this run")
+                   help="exit 3 if onnxruntime's imagine at B=128 p50 is slower than torch eager's in this run, "
+                        "4 if there was no torch eager run to compare with (torch missing, parity failed, --no-torch)")
 
 
 # --- the bundle and the scenes -------------------------------------------------------------------
@@ -179,8 +184,9 @@ def measure(fns: dict[str, callable], runs: int, warmup: int, gap_s: float = 0.0
     after: per function, untimed work right after each of its calls (a decision's Planner.prepare,
     which the runtime does after publishing it).
 
-    block: with 1 every call follows the other framework's call, whose weights and activations have
-    just gone through the same caches: on this host that costs onnxruntime's imagine at B = 128 about
+    block: with 1 the frameworks alternate call by call, the order swapped every call (o t t o o t ...),
+    so every other call follows the other framework's, whose weights and activations have just gone
+    through the same caches: on this host that costs onnxruntime's imagine at B = 128 about
     1 ms (README "Latency"), a cost the runtime on a vehicle, where no second framework runs, does not
     pay. Larger blocks keep both frameworks under the same drift of the machine while most calls
     follow a call of their own; the first call of every block is still counted."""
@@ -266,13 +272,20 @@ def _decision_gflop(bundle, n_cruise: int, n_pulse: int) -> dict[str, float | No
             "pulse_decision": pulse["per_candidate"] / 1e9 if pulse else None}
 
 
+def runs_and_warmup(args: argparse.Namespace) -> tuple[int, int]:
+    """--runs and --warmup as given, else --quick's or the defaults."""
+    runs = args.runs if args.runs is not None else QUICK_RUNS if args.quick else RUNS
+    warmup = args.warmup if args.warmup is not None else QUICK_WARMUP if args.quick else WARMUP
+    return runs, warmup
+
+
 def run_benchmark(args: argparse.Namespace) -> dict:
     """Every workload; returns the JSON document (see the module docstring)."""
     from aquawam_edge.bundle import load_bundle
     from aquawam_edge.imagination import networks_from_bundle
     from aquawam_edge.sessions import SessionConfig, global_thread_pool_sizes
 
-    runs, warmup = (QUICK_RUNS, QUICK_WARMUP) if args.quick else (args.runs, args.warmup)
+    runs, warmup = runs_and_warmup(args)
     if args.shards is None:
         args.shards = args.threads
     if runs < 1 or warmup < 0 or args.threads < 1 or args.shards < 1:
@@ -350,7 +363,10 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             if name.startswith("imagine_b"):
                 b = int(name[len("imagine_b"):])
                 entry["batch"] = b
-                gflop = flops[b]["total"] / 1e9 if flops[b] else None
+                # the timed calls share one history: with the token split its token is computed once,
+                # before them, so they do the candidates' rows only (the whole graph does both every call)
+                gflop = flops[b]["per_candidate" if nets.vehicle.token_split is not None else "total"] / 1e9 \
+                    if flops[b] else None
             if gflop:
                 entry["gflop"] = gflop
                 entry["gflops"] = gflop / (entry["p50_ms"] * 1e-3)
@@ -385,7 +401,8 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             if "gflops" in (entry.get("alone") or {}):
                 entry["alone"]["peak_fraction"] = entry["alone"]["gflops"] / top
         b128 = results["imagine_b128"]
-        guard_ok = b128["torch_eager_p50_ms"] is None or b128["p50_ms"] <= b128["torch_eager_p50_ms"]
+        # None: nothing to compare with (no torch, its parity failed, --no-torch); never an "ok"
+        guard_ok = None if b128["torch_eager_p50_ms"] is None else b128["p50_ms"] <= b128["torch_eager_p50_ms"]
         return {
             "workloads": results,
             "matmul_peak_gflops": top,
@@ -409,7 +426,8 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             "bundle": {"path": str(path) if source != "random (export.random_bundle, seed 0, paper sizes)" else None,
                        "source": source, "code_revision": bundle.manifest.get("code_revision")},
             "runs": runs, "warmup": warmup, "quick": bool(args.quick), "gap_ms": args.gap_ms, "block": args.block,
-            "guard": {"rule": "imagine_b128 onnxruntime p50 <= torch eager p50 (same run)", "ok": bool(guard_ok)},
+            "guard": {"rule": "imagine_b128 onnxruntime p50 <= torch eager p50 (same run)",
+                      "ok": None if guard_ok is None else bool(guard_ok)},
         }
 
 
@@ -464,7 +482,9 @@ def table(doc: dict) -> str:
         lines += ["", "onnxruntime tokens computed (warm-up included; whole over 16 rows / the rest after a "
                       "prepared prefix): " + ", ".join(f"{n} {r['whole']} / {r['rest']}" for n, r in runs.items())]
     lines.append("")
-    lines.append(f"guard ({doc['guard']['rule']}): {'ok' if doc['guard']['ok'] else 'FAILED'}")
+    ok = doc["guard"]["ok"]
+    lines.append(f"guard ({doc['guard']['rule']}): "
+                 + ("not measured (no torch eager run)" if ok is None else "ok" if ok else "FAILED"))
     return "\n".join(lines)
 
 
@@ -474,6 +494,10 @@ def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from aquawam_edge.errors import AquawamError
 
+    if args.json is not None and (args.json.is_dir() or file_under(args.json)):  # before minutes of timing
+        raise SystemExit(f"aquawam bench: --json {args.json}: not a file path that can be written")
+    if args.guard and args.no_torch:
+        raise SystemExit("aquawam bench: --guard compares with torch eager; it cannot be used with --no-torch")
     try:
         doc = run_benchmark(args)
     except AquawamError as exc:  # a bundle that does not match, sessions that cannot start
@@ -483,6 +507,9 @@ def run(args: argparse.Namespace) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(args.json, json.dumps(doc, indent=1))
         print(f"wrote {args.json}")
+    if args.guard and doc["guard"]["ok"] is None:
+        print(f"aquawam bench: no torch eager run to guard against ({doc['torch_eager']['note']})", file=sys.stderr)
+        return 4
     if args.guard and not doc["guard"]["ok"]:
         print("aquawam bench: onnxruntime is slower than torch eager for imagine at B=128 in this run", file=sys.stderr)
         return 3

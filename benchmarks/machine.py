@@ -89,11 +89,15 @@ def gemm_rate(matmul, a, b, reps: int) -> float:
 
 def matmul_peak_gflops(threads: int, size: int = 2048, reps: int = 5) -> dict[str, float]:
     """fp32 square GEMM rate, GFLOP/s, of numpy (its BLAS, its own threads) and of torch at ``threads``
-    threads if torch is installed; ``peak`` is the higher (best of ``reps`` each: a peak, not a median)."""
+    threads if torch is installed; ``peak`` is the higher of those run on ``threads`` cores (best of
+    ``reps`` each: a peak, not a median). numpy's BLAS uses every core whatever ``threads`` is, so
+    its rate counts only when ``threads`` covers them all (``numpy_counted``); below that it is the
+    rate of more cores than the workloads get."""
     rng = np.random.default_rng(0)
     a = rng.standard_normal((size, size), dtype=np.float32)
     b = rng.standard_normal((size, size), dtype=np.float32)
     out = {"numpy": gemm_rate(np.matmul, a, b, reps), "size": size}
+    counted = ["numpy"] if threads >= (os.cpu_count() or 1) else []
     try:
         import torch
     except ImportError:
@@ -102,7 +106,11 @@ def matmul_peak_gflops(threads: int, size: int = 2048, reps: int = 5) -> dict[st
         torch.set_num_threads(threads)
         ta, tb = torch.from_numpy(a), torch.from_numpy(b)
         out["torch"] = gemm_rate(torch.mm, ta, tb, reps)
-    out["peak"] = max(v for k, v in out.items() if k in ("numpy", "torch"))
+        counted.append("torch")
+    if not counted:  # neither runs on ``threads`` cores: numpy's all-core rate is the only one there is
+        counted = ["numpy"]
+    out["numpy_counted"] = "numpy" in counted
+    out["peak"] = max(out[k] for k in counted)
     return out
 
 

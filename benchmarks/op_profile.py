@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from aquawam_edge.bundle import load_bundle
+from aquawam_edge.cli_args import positive_int
 from aquawam_edge.graph_split import split_at_history
 from aquawam_edge.layout import COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, HISTORY, H
 
@@ -103,9 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.op_profile", description=__doc__.splitlines()[0])
     p.add_argument("--bundle", type=Path, default=ROOT / "models" / "aquawam-v1")
     p.add_argument("--dim", type=int, choices=(19, 35), default=19)
-    p.add_argument("--batch", type=int, default=128)
-    p.add_argument("--runs", type=int, default=200)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--batch", type=positive_int, default=128)
+    p.add_argument("--runs", type=positive_int, default=200)
+    p.add_argument("--threads", type=positive_int, default=1)
     p.add_argument("--part", choices=("rollout", "token"), default="rollout",
                    help="the candidates' chain (default) or the history's part (the disturbance token)")
     a = p.parse_args(argv)

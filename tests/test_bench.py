@@ -107,6 +107,12 @@ def test_bench_json_records_peak_flops_machine_providers_and_threads(bench):
     assert {"cpu", "cpu_id", "onnxruntime", "numpy", "torch", "python"} <= set(doc["machine"])
     assert doc["torch_eager"]["available"] and max(doc["torch_eager"]["parity_max_abs"].values()) < 1e-3
     assert isinstance(doc["guard"]["ok"], bool)
+    # imagine's calls share one history: its token is computed before them, so their FLOPs are the rows'
+    assert doc["token_split"] and doc["workloads"]["imagine_b128"]["token_runs"] == {"whole": 0, "rest": 0}
+    assert b128["gflop"] == pytest.approx(doc["imagine_flops"]["128"]["per_candidate"] / 1e9)
+    import os
+
+    assert doc["matmul"]["numpy_counted"] == (doc["threads"]["shards"] >= os.cpu_count())
     assert doc["block"] == 1 and doc["threads"]["shards"] == len(doc["part_speed"]["predictor_19"])
 
 
@@ -208,6 +214,46 @@ def test_bench_refuses_bad_arguments_by_name(argv):
     assert p.parse_args(["--gap-ms", "0", "--warmup", "0"]).gap_ms == 0.0
 
 
+def test_quick_sets_only_the_runs_and_warmup_not_given():
+    import argparse
+
+    from benchmarks.latency import QUICK_RUNS, QUICK_WARMUP, RUNS, WARMUP, add_arguments, runs_and_warmup
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    assert runs_and_warmup(p.parse_args([])) == (RUNS, WARMUP)
+    assert runs_and_warmup(p.parse_args(["--quick"])) == (QUICK_RUNS, QUICK_WARMUP)
+    assert runs_and_warmup(p.parse_args(["--quick", "--runs", "300", "--warmup", "0"])) == (300, 0)
+
+
+def test_the_gemm_peak_counts_only_rates_measured_on_the_cores_the_workloads_get():
+    import os
+
+    from benchmarks.machine import matmul_peak_gflops
+
+    pytest.importorskip("torch")
+    one = matmul_peak_gflops(1, size=256, reps=2)  # numpy's BLAS would use every core
+    assert one["numpy_counted"] is (os.cpu_count() == 1)
+    assert one["peak"] == (max(one["numpy"], one["torch"]) if one["numpy_counted"] else one["torch"])
+    every = matmul_peak_gflops(os.cpu_count(), size=256, reps=2)
+    assert every["numpy_counted"] and every["peak"] == max(every["numpy"], every["torch"])
+
+
+def test_bench_refuses_a_json_path_and_a_guard_it_cannot_honour_before_timing_anything(tmp_path):
+    import argparse
+
+    from benchmarks.latency import add_arguments, run
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    (tmp_path / "afile").write_text("")
+    for target in (tmp_path, tmp_path / "afile" / "out.json"):
+        with pytest.raises(SystemExit, match="--json .*not a file path"):
+            run(p.parse_args(["--json", str(target), "--quick", "--no-torch", "--batches", "1"]))
+    with pytest.raises(SystemExit, match="--guard .*--no-torch"):
+        run(p.parse_args(["--guard", "--no-torch", "--quick"]))
+
+
 def test_bench_with_a_bundle_that_does_not_match_is_a_message(tmp_path):
     import argparse
 
@@ -217,3 +263,16 @@ def test_bench_with_a_bundle_that_does_not_match_is_a_message(tmp_path):
     add_arguments(p)
     with pytest.raises(SystemExit, match=r"(?s)aquawam bench: .*manifest.json"):
         run(p.parse_args(["--bundle", str(tmp_path), "--no-torch", "--quick", "--batches", "1"]))
+
+
+@pytest.mark.parametrize("tool,argv", [("host_wake", ["--runs", "0"]), ("host_wake", ["--gaps-ms", "nan"]),
+                                       ("host_wake", ["--gaps-ms", "0"]), ("host_wake", ["--batch", "0"]),
+                                       ("host_wake", ["--warmup", "-1"]), ("op_profile", ["--runs", "0"]),
+                                       ("op_profile", ["--batch", "-3"]), ("op_profile", ["--threads", "0"])])
+def test_the_profiling_tools_refuse_bad_arguments_before_loading_anything(tool, argv, capsys):
+    import importlib
+
+    main = importlib.import_module(f"benchmarks.{tool}").main
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2 and argv[0] in capsys.readouterr().err
