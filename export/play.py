@@ -66,19 +66,21 @@ class Disturbance:
 class BodyOU:
     """Ornstein–Uhlenbeck exploration in the 6-dof body-command space, by regimes that each last
     a few seconds: ``deadband`` (|c| < 0.12 on every axis), ``pulse`` (0.12–0.6 for 0.1–0.8 s,
-    then a coast), ``cruise`` (mid thrust), ``full`` and ``coast`` (zero).
+    then a coast), ``cruise`` (mid thrust), ``full`` (the OU on every axis up to saturation),
+    ``top`` (one translational axis held at 0.8–1 of full thrust) and ``coast`` (zero).
 
-    ``full`` is, in ``P_FULL_AXIS`` of its regimes, one translational axis held at 0.8–1 of full
-    thrust (the hull reaches its top speed, and the regime after it glides from there); otherwise
-    the OU on every axis up to saturation. The OU alone seldom commands full thrust along any axis:
-    ArduSub's mixer scales each thruster group down by its largest output, so six axes at once
-    each get a fraction of it (0.7 % of the regime's steps reached 0.95 of full along an axis)."""
+    ``top`` is there because the OU alone seldom commands full thrust along any axis: ArduSub's
+    mixer scales each thruster group down by its largest output, so six axes at once each get a
+    fraction of it (0.7 % of ``full``'s steps reached 0.95 of full along an axis, and the hull never
+    its top speed). Held, the hull reaches it, and the regime after glides from there. ``full``
+    keeps the mixed saturated commands a turn at speed needs (``top`` took 6 in 10 of ``full``'s
+    regimes in a first try: tracking the boat fell from 17 to 11 of 20, models/README)."""
 
-    REGIMES = ("deadband", "pulse", "cruise", "full", "coast")
-    WEIGHTS = (0.25, 0.3, 0.2, 0.15, 0.1)
+    REGIMES = ("deadband", "pulse", "cruise", "full", "top", "coast")
+    #: the five regimes before ``top`` in their old proportions (× 0.92), ``top`` 0.08
+    WEIGHTS = (0.23, 0.276, 0.184, 0.138, 0.08, 0.092)
     #: per-axis scale of (surge, sway, heave, roll, pitch, yaw): attitude moves gently
     AXIS = np.array([1.0, 1.0, 1.0, 0.25, 0.25, 0.6])
-    P_FULL_AXIS = 0.6
 
     def __init__(self, rng: np.random.Generator, dt_s: float = L.DT_S, theta_per_s: float = 1.5) -> None:
         self.rng, self.dt, self.theta = rng, dt_s, theta_per_s
@@ -102,7 +104,7 @@ class BodyOU:
             self.pulse = d * r.uniform(DEAD_BAND, 0.6)
             self.pulse_steps = int(r.integers(1, 9))
         self.hold = None
-        if self.regime == "full" and r.random() < self.P_FULL_AXIS:
+        if self.regime == "top":
             self.hold = np.zeros(6)
             self.hold[r.integers(3)] = r.choice([-1.0, 1.0]) * r.uniform(0.8, 1.0)
         if self.regime in ("pulse", "coast"):
