@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from aquawam_edge.atomic import atomic_write, atomic_write_text
-from aquawam_edge.cli_args import count, positive_float, positive_int
+from aquawam_edge.cli_args import count, nonnegative_float, positive_float, positive_int
 from aquawam_edge.errors import AquawamError
 from export.dataset import EpisodeReadError, EpisodeSet, unreadable_episodes
 
@@ -61,6 +61,7 @@ class CollectConfig:
     thruster3: tuple = (0.4, 1.0)
     others: tuple = (0.7, 1.0)
     p_nominal: float = 0.25
+    top_share: float = 0.0
     blind_bundle: str = ""
 
     def __post_init__(self) -> None:
@@ -75,6 +76,8 @@ class CollectConfig:
         object.__setattr__(self, "seconds", {k: float(self.seconds.get(k, DEFAULT_SECONDS[k])) for k in TRIAL0})
         if any(self.seconds[k] < 5.0 for k, n in self.counts.items() if n > 0):
             raise ValueError(f"episodes must last at least 5 s (16 history + 20 horizon steps), got {self.seconds}")
+        if not 0.0 <= self.top_share < 1.0:
+            raise ValueError(f"top_share must be in [0, 1), got {self.top_share}")
         if self.counts["blind"] and not self.blind_bundle:
             raise ValueError("blind flights need the bundle that flies them (blind_bundle)")
 
@@ -87,6 +90,8 @@ class CollectConfig:
         for k in LATER_KINDS:
             if not d["counts"][k]:
                 del d["counts"][k], d["seconds"][k]
+        if not d["top_share"]:  # the OU's full-thrust regime, added later: absent while 0, as before it
+            del d["top_share"]
         if d["counts"].get("blind"):
             d["blind_bundle_identity"] = bundle_identity(self.blind_bundle)
         del d["blind_bundle"]
@@ -145,7 +150,7 @@ def _job(args: tuple[dict, str, str, int, str, str]) -> tuple[str, int, int]:
     settings, name, kind, trial, out, blind_bundle = args
     cfg = config_from_settings(settings, blind_bundle)
     rng = np.random.default_rng(episode_seed(cfg, name))
-    dist = Disturbance(cfg.current_max_m_s, tuple(cfg.thruster3), tuple(cfg.others), cfg.p_nominal)
+    dist = Disturbance(cfg.current_max_m_s, tuple(cfg.thruster3), tuple(cfg.others), cfg.p_nominal, cfg.top_share)
     extra = {"bundle": cfg.blind_bundle} if kind == "blind" else {}
     ep = GENERATORS[kind](rng, dist, trial, float(cfg.seconds.get(kind, 60.0)), **extra)
     write_atomic(Path(out) / f"{name}.npz", ep)
@@ -266,6 +271,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds-json", type=seconds_json, default="{}",
                         help='longest duration per kind, s, as JSON (e.g. \'{"play_ou": 6}\'; after --seconds-scale)')
     parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--top-share", type=nonnegative_float, default=0.0,
+                        help="share of the OU play's regimes at full thrust along one axis (export.play.BodyOU; "
+                             "default 0, models/README.md 'Full thrust along an axis in play')")
     parser.add_argument("--blind-bundle", default="models/aquawam-v1",
                         help="the bundle whose runtime flies the --blind episodes (its DVL withheld)")
     parser.add_argument("--extend", action="store_true",
@@ -280,7 +288,7 @@ def config_from_args(args: argparse.Namespace) -> CollectConfig:
     counts = {k: getattr(args, k) for k in TRIAL0}
     seconds = {k: round(v * args.seconds_scale, 3) for k, v in d.seconds.items()}
     seconds.update(args.seconds_json)
-    return CollectConfig(counts=counts, seconds=seconds, seed=args.seed,
+    return CollectConfig(counts=counts, seconds=seconds, seed=args.seed, top_share=args.top_share,
                          blind_bundle=args.blind_bundle if counts["blind"] else "")
 
 

@@ -69,8 +69,10 @@ def _has_blind_flights(data: Path) -> bool:
 
 
 def make_bundle(out: Path, data: Path, work: Path, workers: int, threads: int, fresh: bool,
-                blind: int = 0, recipe: dict | None = None) -> dict:
-    """recipe: ``aquawam train``'s options for both trainings (default RECIPE)."""
+                blind: int = 0, recipe: dict | None = None, top_share: float = 0.0) -> dict:
+    """recipe: ``aquawam train``'s options for both trainings (default RECIPE); top_share: the
+    collection's ``--top-share`` (export.play.BodyOU's full-thrust regime; 0 by default)."""
+    play = ["--top-share", str(top_share)] if top_share else []
     recipe = dict(RECIPE if recipe is None else recipe)
     if fresh and data.exists():
         shutil.rmtree(data)
@@ -80,7 +82,7 @@ def make_bundle(out: Path, data: Path, work: Path, workers: int, threads: int, f
     stage1 = work / "bundle-stage1"
     flights_begun = _has_blind_flights(data)
     if not flights_begun:  # a resumed run whose flights have begun skips to them
-        _stage(timings, "collect", ["collect", str(data), "--workers", str(workers), "--no-progress"])
+        _stage(timings, "collect", ["collect", str(data), "--workers", str(workers), "--no-progress", *play])
     if blind:
         if not (stage1 / "manifest.json").exists() or not flights_begun:
             _stage(timings, "train_stage1", _train_argv(data, work / "stage1", work / "stage1_report.json", recipe,
@@ -88,13 +90,13 @@ def make_bundle(out: Path, data: Path, work: Path, workers: int, threads: int, f
             _stage(timings, "export_stage1", ["export", str(work / "stage1" / "checkpoint.pt"), "--out", str(stage1),
                                               "--data", str(data)])
         _stage(timings, "collect_blind", ["collect", str(data), "--blind", str(blind), "--blind-bundle", str(stage1),
-                                          "--extend", "--workers", str(workers), "--no-progress"])
+                                          "--extend", "--workers", str(workers), "--no-progress", *play])
     _stage(timings, "train", _train_argv(data, work, report, recipe, threads, workers=workers))
     _stage(timings, "export", ["export", str(work / "checkpoint.pt"), "--out", str(out), "--data", str(data)])
     _stage(timings, "check_bundle", ["check-bundle", str(out)])
     timings["total"] = round(time.perf_counter() - t_all, 1)
     size = sum(p.stat().st_size for p in out.iterdir())
-    info = {"timings_s": timings, "bundle_bytes": size, "recipe": recipe, "blind_flights": blind,
+    info = {"timings_s": timings, "bundle_bytes": size, "recipe": recipe, "blind_flights": blind, "top_share": top_share,
             "workers": workers, "torch_threads": threads,
             "machine": {**machine(), "load_average_at_end": os.getloadavg()}}
     (out.parent / "make_bundle_timing.json").write_text(json.dumps(info, indent=1))
@@ -144,6 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--teach-token", type=nonnegative_float, default=None, metavar="WEIGHT",
                    help=f"the token's teaching weight for both trainings (default {RECIPE['teach_token']:g}, "
                         "the shipped recipe; 0: untaught)")
+    p.add_argument("--top-share", type=nonnegative_float, default=0.0,
+                   help="the collection's share of OU regimes at full thrust along an axis (default 0)")
     a = p.parse_args(argv)
     if a.ablations:
         s = ablations(a.data, a.work / "ablations", a.out.parent / "ablation_report.json", a.threads)
@@ -154,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         recipe["teach_token"] = a.teach_token
     if not recipe["teach_token"]:
         del recipe["teach_token"]  # untaught: the argv of the recipe before teaching, bit for bit
-    info = make_bundle(a.out, a.data, a.work, a.workers, a.threads, a.fresh, a.blind, recipe)
+    info = make_bundle(a.out, a.data, a.work, a.workers, a.threads, a.fresh, a.blind, recipe, a.top_share)
     print(json.dumps(info, indent=1))
     return 0
 

@@ -37,12 +37,14 @@ class Disturbance:
     """How play draws its world: current speed (m/s, horizontal, uniform heading), thruster
     efficiencies: index 2 (thruster 3) from ``thruster3`` — it includes the 0.5 that USIM-Hard
     calls "seen in play"; index 0 (thruster 1) and the rest from ``others`` (never below 0.7);
-    ``p_nominal``: share of episodes with every thruster at 1."""
+    ``p_nominal``: share of episodes with every thruster at 1; ``top_share``: the OU play's share of
+    regimes at full thrust along an axis (BodyOU; 0 by default, see there)."""
 
     current_max_m_s: float = 0.15
     thruster3: tuple[float, float] = (0.4, 1.0)
     others: tuple[float, float] = (0.7, 1.0)
     p_nominal: float = 0.25
+    top_share: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.current_max_m_s <= 0.15:
@@ -51,6 +53,8 @@ class Disturbance:
             raise ValueError(f"thruster3 range {self.thruster3} must include 0.5")
         if not (0.7 <= self.others[0] <= self.others[1] <= 1.0):
             raise ValueError(f"others range {self.others} must stay in [0.7, 1] (thruster 1 never below 0.7)")
+        if not 0.0 <= self.top_share < 1.0:
+            raise ValueError(f"top_share must be in [0, 1), got {self.top_share}")
 
     def draw(self, rng: np.random.Generator) -> tuple[tuple[float, float, float], tuple[float, ...]]:
         """(current NED m/s, thruster efficiencies M1..M8)."""
@@ -69,28 +73,35 @@ class BodyOU:
     then a coast), ``cruise`` (mid thrust), ``full`` (the OU on every axis up to saturation),
     ``top`` (one translational axis held at 0.8–1 of full thrust) and ``coast`` (zero).
 
-    ``top`` is there because the OU alone seldom commands full thrust along any axis: ArduSub's
+    ``top`` (``top_share`` of the regimes, the others in their proportions; 0 by default, so not
+    drawn) is there because the OU alone seldom commands full thrust along any axis: ArduSub's
     mixer scales each thruster group down by its largest output, so six axes at once each get a
-    fraction of it (0.7 % of ``full``'s steps reached 0.95 of full along an axis, and the hull never
-    its top speed). Held, the hull reaches it, and the regime after glides from there. ``full``
-    keeps the mixed saturated commands a turn at speed needs (``top`` took 6 in 10 of ``full``'s
-    regimes in a first try: tracking the boat fell from 17 to 11 of 20, models/README)."""
+    fraction of it (0.7 % of ``full``'s steps reached 0.95 of full along an axis, and play's hull
+    never passed 0.41 m/s, its top speed being 0.55). Held, the hull reaches it, and the regime
+    after glides from there. It is off by default because the bundle trained with it (0.08) failed
+    the demo's grasp over the wire every time, although it scored as well in process
+    (models/README, "Full thrust along an axis in play")."""
 
-    REGIMES = ("deadband", "pulse", "cruise", "full", "top", "coast")
-    #: the five regimes before ``top`` in their old proportions (× 0.92), ``top`` 0.08
-    WEIGHTS = (0.23, 0.276, 0.184, 0.138, 0.08, 0.092)
+    REGIMES = ("deadband", "pulse", "cruise", "full", "coast")
+    WEIGHTS = (0.25, 0.3, 0.2, 0.15, 0.1)
     #: per-axis scale of (surge, sway, heave, roll, pitch, yaw): attitude moves gently
     AXIS = np.array([1.0, 1.0, 1.0, 0.25, 0.25, 0.6])
 
-    def __init__(self, rng: np.random.Generator, dt_s: float = L.DT_S, theta_per_s: float = 1.5) -> None:
+    def __init__(self, rng: np.random.Generator, dt_s: float = L.DT_S, theta_per_s: float = 1.5,
+                 top_share: float = 0.0) -> None:
         self.rng, self.dt, self.theta = rng, dt_s, theta_per_s
+        if top_share:  # the other regimes keep their proportions; without it, the draws of before
+            w = [x * (1.0 - top_share) for x in self.WEIGHTS]
+            self.regimes, self.weights = (*self.REGIMES[:4], "top", self.REGIMES[4]), (*w[:4], top_share, w[4])
+        else:
+            self.regimes, self.weights = self.REGIMES, self.WEIGHTS
         self.x = np.zeros(6)
         self.left = 0
         self._new_regime()
 
     def _new_regime(self) -> None:
         r = self.rng
-        self.regime = str(r.choice(self.REGIMES, p=self.WEIGHTS))
+        self.regime = str(r.choice(self.regimes, p=self.weights))
         self.left = int(r.uniform(1.5, 5.0) / self.dt)
         self.amp = {"deadband": r.uniform(0.03, DEAD_BAND), "cruise": r.uniform(0.2, 0.5),
                     "full": r.uniform(0.6, 1.2)}.get(self.regime, 0.0)
@@ -219,7 +230,7 @@ def play_ou(rng: np.random.Generator, dist: Disturbance, trial: int, seconds: fl
     env = AquaEnv(env_config_for(spec))
     try:
         obs, info = env.reset(seed=int(rng.integers(2**31)), options={"episode": replace(episode_for(spec), dvl_dropouts=())})
-        body, arm = BodyOU(rng), ArmPlay(rng)
+        body, arm = BodyOU(rng, top_share=dist.top_share), ArmPlay(rng)
         states, commands, vel, quat, cur = [], [], [], [], []
         for _ in range(n):
             cmd = command_from_body(body(), arm())
@@ -243,13 +254,14 @@ class Perturbed:
     """Wraps a policy: in some segments its thruster command is replaced by a coast, a pulse or
     OU play, or has body-space OU noise added (``p_clean``: share of untouched segments)."""
 
-    def __init__(self, base, rng: np.random.Generator, p_clean: float = 0.4, noise: float = 0.15) -> None:
-        self.base, self.rng, self.p_clean, self.noise = base, rng, p_clean, noise
+    def __init__(self, base, rng: np.random.Generator, p_clean: float = 0.4, noise: float = 0.15,
+                 top_share: float = 0.0) -> None:
+        self.base, self.rng, self.p_clean, self.noise, self.top_share = base, rng, p_clean, noise, top_share
         self.name = f"perturbed_{base.name}"
 
     def reset(self, spec, env) -> None:
         self.base.reset(spec, env)
-        self.ou, self.left, self.mode = BodyOU(self.rng), 0, "clean"
+        self.ou, self.left, self.mode = BodyOU(self.rng, top_share=self.top_share), 0, "clean"
         self.x = np.zeros(6)
 
     def act(self, obs, info, step) -> np.ndarray:
@@ -272,7 +284,7 @@ class Perturbed:
 def play_scenes(rng: np.random.Generator, dist: Disturbance, trial: int, seconds: float) -> dict:
     task = ALL_TASKS[int(rng.integers(len(ALL_TASKS)))]
     spec = _world(task, trial, rng, dist, seconds)
-    return _from_rollout(run_trial(Perturbed(ExpertPolicy(), rng), spec), "play_scenes")
+    return _from_rollout(run_trial(Perturbed(ExpertPolicy(), rng, top_share=dist.top_share), spec), "play_scenes")
 
 
 # --- (iii) deployment log: the law and a noisy expert run as controllers ---------------------------

@@ -63,16 +63,27 @@ def test_tiny_collection_is_a_dataset(reference):
 def test_ou_play_spans_dead_band_glide_and_full_thrust():
     ou = BodyOU(np.random.default_rng(0))
     body = np.array([ou() for _ in range(20000)])
+    assert "top" not in ou.regimes
     peak = np.abs(body[:, :3]).max(axis=1)
     thr = np.abs(mix(body)).max(axis=1)
     assert (peak == 0).mean() > 0.1, "coasts after pulses and between regimes"
     assert ((peak > 0) & (peak < DEAD_BAND)).mean() > 0.15, "commands inside the dead band"
     assert ((peak >= DEAD_BAND) & (peak <= 0.6)).mean() > 0.15, "glide-scale commands beyond it"
     assert (thr >= 0.99).mean() > 0.01, "full thrust at the thrusters"
-    # full thrust along an axis, as the mixer delivers it (it scales a group down by its largest
-    # output, so saturated thrusters alone do not make the hull reach its top speed)
+    # ... but the mixer scales a saturated group down by its largest output, so the OU alone seldom
+    # gives full thrust along an axis; the top regime (top_share) does
+    along = np.abs(unmix(mix(body))[:, :3]).max(axis=1)
+    assert (along >= 0.9).mean() < 0.01
+    top = BodyOU(np.random.default_rng(0), top_share=0.08)
+    body = np.array([top() for _ in range(20000)])
     along = np.abs(unmix(mix(body))[:, :3]).max(axis=1)
     assert (along >= 0.9).mean() > 0.01, "full thrust along a translational axis"
+    peak = np.abs(body[:, :3]).max(axis=1)
+    assert ((peak > 0) & (peak < DEAD_BAND)).mean() > 0.15 and (peak == 0).mean() > 0.1  # the rest as before
+    with pytest.raises(ValueError, match="top_share"):
+        CollectConfig(top_share=1.0)
+    # a collection without it keeps the settings (and the episodes) of before the option
+    assert "top_share" not in CollectConfig().settings() and CollectConfig(top_share=0.08).settings()["top_share"] == 0.08
     assert ((thr > 0) & (thr < DEAD_BAND)).mean() > 0.05, "dead band at the thrusters too"
 
 
@@ -283,6 +294,21 @@ def test_make_bundle_records_what_the_datasets_bits_depend_on():
     json.dumps(m)  # it goes into make_bundle_timing.json
 
 
+def test_make_bundle_passes_top_share_to_both_collections(monkeypatch, tmp_path):
+    import export.make_bundle as M
+
+    stages = []
+    monkeypatch.setattr(M, "aquawam", lambda argv: stages.append(argv) or 0)
+    (tmp_path / "b").mkdir()
+    info = M.make_bundle(tmp_path / "b", tmp_path / "d", tmp_path / "w", 2, 1, False, blind=3, top_share=0.08)
+    collects = [a for a in stages if a[0] == "collect"]
+    assert len(collects) == 2 and all(a[a.index("--top-share") + 1] == "0.08" for a in collects)
+    assert info["top_share"] == 0.08
+    stages.clear()
+    M.make_bundle(tmp_path / "b", tmp_path / "d", tmp_path / "w", 2, 1, False, blind=3)
+    assert not any("--top-share" in a for a in stages)  # the default collects as before the option
+
+
 def test_make_bundle_passes_the_token_teaching_to_both_trainings(monkeypatch, tmp_path):
     """The shipped recipe teaches the token (`aquawam train --teach-token 1`); `python -m export.make_bundle
     --teach-token W` gives both stages weight W instead, and `--teach-token 0` the untaught recipe, whose
@@ -291,7 +317,7 @@ def test_make_bundle_passes_the_token_teaching_to_both_trainings(monkeypatch, tm
 
     assert M.RECIPE["teach_token"] == 1.0
     seen = []
-    monkeypatch.setattr(M, "make_bundle", lambda *a: seen.append(a[-1]) or {})
+    monkeypatch.setattr(M, "make_bundle", lambda *a: seen.append(a[7]) or {})
     M.main(["--teach-token", "0.5", "--out", str(tmp_path / "b")])
     M.main(["--out", str(tmp_path / "b")])
     M.main(["--teach-token", "0", "--out", str(tmp_path / "b")])
