@@ -253,7 +253,7 @@ class ProgramSource(_PlannerSource):
         elif self.step is not None:
             self.holds += 1
             self.step = replace(self.step, advanced=False)
-            if np.all(np.isfinite(att)) and not self.step.done:  # the held goal, seen from the hull as it is now
+            if np.all(np.isfinite(att)):  # the held goal, seen from the hull as it is now (a done step stays)
                 self.step = self.program.reorient(self.step, quat_from_rpy(att))
         if self.step is None or not np.all(np.isfinite(att)):
             return TickNote(False, None)  # nothing to plan from yet: no plan, the bridge's failsafe acts

@@ -426,8 +426,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             "bundle": {"path": str(path) if source != "random (export.random_bundle, seed 0, paper sizes)" else None,
                        "source": source, "code_revision": bundle.manifest.get("code_revision")},
             "runs": runs, "warmup": warmup, "quick": bool(args.quick), "gap_ms": args.gap_ms, "block": args.block,
-            "guard": {"rule": "imagine_b128 onnxruntime p50 <= torch eager p50 (same run)",
-                      "ok": None if guard_ok is None else bool(guard_ok)},
+            "guard": {"rule": "imagine_b128 onnxruntime p50 <= torch eager p50 (same run)", "ok": guard_ok},
         }
 
 

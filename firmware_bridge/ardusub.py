@@ -28,6 +28,8 @@ VEHICLE_SYSID = 1  #: SYSID_THISMAV default
 VEHICLE_COMPID = 1  #: MAV_COMP_ID_AUTOPILOT1
 GCS_SYSID = 255  #: SYSID_MYGCS default: the only system whose pilot input is accepted
 COMPANION_COMPID = 191  #: MAV_COMP_ID_ONBOARD_COMPUTER
+#: STATUSTEXT's text field, bytes; MAVLink 2 sends a longer text in chunks (``id``, ``chunk_seq``), the last shorter
+STATUSTEXT_BYTES = 50
 
 # --- HEARTBEAT base_mode (DESIGN.md §10) -------------------------------------------------------
 MODE_FLAG_CUSTOM_MODE_ENABLED = 0x01

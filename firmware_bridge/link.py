@@ -39,7 +39,6 @@ if mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pragma: no cover - depends on impo
 
 log = logging.getLogger(__name__)
 MAX_DATAGRAMS_PER_POLL = 256  #: bound on work per poll: a flood cannot starve the caller's loop
-STATUSTEXT_BYTES = 50  #: STATUSTEXT's text field; longer texts go in chunks (send_statustext)
 
 
 @dataclass(frozen=True)
@@ -216,12 +215,12 @@ class Link:
         ``chunk_seq`` 0, 1, ..., the last chunk shorter than 50 bytes: an empty one after a text of a
         multiple of 50), which ground stations put back together, rather than cut at 50 bytes."""
         raw = text.encode("ascii", "replace")
-        if len(raw) <= STATUSTEXT_BYTES:
+        if len(raw) <= A.STATUSTEXT_BYTES:
             self.send(mavlink.MAVLink_statustext_message(severity, raw))
             return
         self._text_id = self._text_id % 65535 + 1  # 0 is "the only chunk"
-        chunks = [raw[i: i + STATUSTEXT_BYTES] for i in range(0, len(raw), STATUSTEXT_BYTES)]
-        if len(chunks[-1]) == STATUSTEXT_BYTES:
+        chunks = [raw[i: i + A.STATUSTEXT_BYTES] for i in range(0, len(raw), A.STATUSTEXT_BYTES)]
+        if len(chunks[-1]) == A.STATUSTEXT_BYTES:
             chunks.append(b"")
         for seq, chunk in enumerate(chunks[:256]):  # chunk_seq is a uint8
             self.send(mavlink.MAVLink_statustext_message(severity, chunk, self._text_id, seq))

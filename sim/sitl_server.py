@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from aquawam_edge.layout import COMMAND_HIGH, COMMAND_LOW, DT_S, FULL
+from firmware_bridge.ardusub import STATUSTEXT_BYTES
 from firmware_bridge.errors import SigningKeyError
 from firmware_bridge.signing import load_signing_key
 from sim.ardusub_emulator import ArduSubEmulator, EmulatorConfig
@@ -252,7 +253,7 @@ class Sitl:
         key = (msg.get_srcSystem(), text_id)
         parts = self._text_chunks.setdefault(key, {})
         parts[int(getattr(msg, "chunk_seq", 0) or 0)] = text
-        if len(text.encode("ascii", "replace")) < 50:  # the last chunk
+        if len(text.encode("ascii", "replace")) < STATUSTEXT_BYTES:  # the last chunk
             del self._text_chunks[key]
             self.statustexts.append((self.clock(), "".join(parts[i] for i in sorted(parts))))
         elif len(self._text_chunks) > 16:  # a sender that never finishes: forget the oldest
