@@ -76,8 +76,9 @@ class BodyOU:
     ``top`` (``top_share`` of the regimes, the others in their proportions; 0 by default, so not
     drawn) is there because the OU alone seldom commands full thrust along any axis: ArduSub's
     mixer scales each thruster group down by its largest output, so six axes at once each get a
-    fraction of it (0.7 % of ``full``'s steps reached 0.95 of full along an axis, and play's hull
-    never passed 0.41 m/s, its top speed being 0.55). Held, the hull reaches it, and the regime
+    fraction of it (0.65 % of ``full``'s steps reached 0.95 of full along an axis, and play's hull
+    never passed 0.41 m/s, where the demonstrations reach 0.55). Held, the hull goes faster (0.74
+    m/s in play with 0.08 of the regimes), and the regime
     after glides from there. It is off by default because the bundle trained with it (0.08) failed
     the demo's grasp over the wire every time, although it scored as well in process
     (models/README, "Full thrust along an axis in play")."""
