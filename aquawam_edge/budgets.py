@@ -7,8 +7,11 @@ steps already handed out, up to the end of its horizon (every pulse candidate en
 construction, and a cruise plan's later steps were imagined and scored with it); once they run out,
 neutral (layout.neutral_command()). The gripper target is held from the last published command, so a
 stale continuation never opens or closes the gripper. Every miss is counted; misses during warm-up
-are not. More than 20 % misses over the last 10 s → DEGRADED, visible as ``health``, until the
-fraction falls back below the threshold.
+are not. More than 20 % misses over the last 10 s → DEGRADED, visible as ``health``; it is judged
+once the window holds at least 5 decisions (one miss just after warm-up, or after a pause that
+emptied the window, is not 100 %), and it ends when the fraction falls to 10 % or less (half the
+threshold: a fraction hovering at 20 % does not toggle the state, and the operator's warning, with
+every decision).
 
 Use: ``d = planner.decide(obs)``; ``commands, fresh = publisher.publish(None if d.mode == "rejected"
 else d.plan, d.started_s, d.timings)``; ``publisher.monitor.health``. Over MAVLink the bridge applies
@@ -41,7 +44,9 @@ class BudgetConfig:
     """budgets_ms: per-stage budgets (an overrun is counted per stage; defaults from the issue's
     targets on the 2-core machine, p99 12 ms for a two-round decision); deadline_s: when a decision is
     stale, by default one control step (its first command is due then); window: samples kept for p50/p99; degraded_fraction and degraded_window_s: > 20 % misses
-    over 10 s → DEGRADED; warmup_decisions: first decisions excluded from the statistics."""
+    over 10 s → DEGRADED; degraded_min_decisions: the window must hold at least this many decisions
+    before its fraction is judged (fewer leave the health as it was); recover_fraction: DEGRADED ends at
+    a fraction at or below it; warmup_decisions: first decisions excluded from the statistics."""
 
     budgets_ms: tuple[tuple[str, float], ...] = (
         ("estimate", 2.0), ("round1", 4.0), ("round2", 4.0), ("scoring", 1.0), ("total", 12.0))
@@ -49,6 +54,8 @@ class BudgetConfig:
     window: int = 1000
     degraded_fraction: float = 0.2
     degraded_window_s: float = 10.0
+    degraded_min_decisions: int = 5
+    recover_fraction: float = 0.1
     warmup_decisions: int = 3
 
     def __post_init__(self) -> None:
@@ -56,7 +63,8 @@ class BudgetConfig:
         if unknown or any(b <= 0 for _, b in self.budgets_ms):
             raise ValueError(f"budgets_ms must name stages of {STAGES} with budgets > 0, got {self.budgets_ms}")
         if self.deadline_s <= 0 or self.window < 2 or not 0 < self.degraded_fraction < 1 \
-                or self.degraded_window_s <= 0 or self.warmup_decisions < 0:
+                or self.degraded_window_s <= 0 or self.warmup_decisions < 0 or self.degraded_min_decisions < 1 \
+                or not 0 <= self.recover_fraction <= self.degraded_fraction:
             raise ValueError(f"invalid budget settings: {self}")
 
     @property
@@ -115,8 +123,13 @@ class LatencyMonitor:
         self._events.append((now_s, bool(missed)))
         while self._events and self._events[0][0] < now_s - self.config.degraded_window_s:
             self._events.popleft()
-        frac = sum(m for _, m in self._events) / len(self._events)
-        self.health = Health.DEGRADED if frac > self.config.degraded_fraction else Health.OK
+        c = self.config
+        if len(self._events) >= c.degraded_min_decisions:
+            frac = sum(m for _, m in self._events) / len(self._events)
+            if frac > c.degraded_fraction:
+                self.health = Health.DEGRADED
+            elif frac <= c.recover_fraction:
+                self.health = Health.OK
         return self.health
 
     def percentile_ms(self, stage: str, q: float) -> float:

@@ -189,11 +189,11 @@ def test_a_runtime_whose_every_plan_is_late_still_reports_degraded():
     bridge = Bridge(link, source)
     st = _level_state()
     try:
-        for _ in range(7):  # 3 warm-up decisions, then misses only
+        for _ in range(8):  # 3 warm-up decisions, then misses only (DEGRADED is judged from 5)
             bridge._decide(st, source.observe_tick(st).context)  # as a tick asks
             time.sleep(0.1)  # the late plan lands before the next request
         bridge._decide(st, source.observe_tick(st).context)
-        assert bridge.late_plans == 8 and source.monitor.misses >= 4 and source.degraded
+        assert bridge.late_plans == 9 and source.monitor.misses >= 5 and source.degraded
         assert [t for t in link.texts if "DEGRADED" in t] == ["AQW DEGRADED: missed decision deadlines"]
     finally:
         bridge.worker.close()

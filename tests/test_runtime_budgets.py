@@ -47,11 +47,50 @@ def test_more_than_20_percent_misses_over_10_s_is_degraded_and_recovers():
     assert m.health is Health.OK
 
 
+def test_one_miss_right_after_warm_up_or_a_pause_is_not_degraded():
+    """One late decision is not "> 20 % of the last 10 s" while the window holds almost nothing:
+    the fraction is judged from 5 decisions on (it was 1/1 = 100 % at the first one)."""
+    m = LatencyMonitor(BudgetConfig())  # 3 warm-up decisions
+    for i in range(3):
+        m.record(FAST, missed=False, now_s=i * 0.5)
+    assert m.record(SLOW, missed=True, now_s=1.5) is Health.OK
+    for i in range(4, 24):  # clean, 10 s at 2 Hz
+        m.record(FAST, missed=False, now_s=i * 0.5)
+    t = 12.0 + 30.0  # a pause (disarmed): the window empties
+    assert m.record(SLOW, missed=True, now_s=t) is Health.OK
+    for i in range(1, 4):
+        assert m.record(FAST, missed=False, now_s=t + 0.5 * i) is Health.OK
+    assert m.record(SLOW, missed=True, now_s=t + 2.0) is Health.DEGRADED  # 2 of 5 = 40 %: judged now
+    # ... and a runtime whose decisions are late is DEGRADED by its 5th decision after warm-up
+    m = _monitor()
+    assert [m.record(SLOW, missed=True, now_s=0.5 * i).value for i in range(5)] == ["ok"] * 4 + ["degraded"]
+
+
+def test_degraded_needs_the_fraction_to_halve_before_it_ends():
+    """A miss rate hovering at the threshold does not toggle DEGRADED (and the operator's
+    STATUSTEXT) with every decision: it ends at 10 % or less."""
+    m = _monitor()
+    t, states = 0.0, []
+    for i in range(80):  # 10 s windows of 20; misses at 5 of every 21 decisions: 19–25 %
+        states.append(m.record(FAST, missed=(i % 21) in (0, 4, 8, 12, 16), now_s=t))
+        t += 0.5
+    changes = sum(a is not b for a, b in zip(states, states[1:]))
+    assert states[-1] is Health.DEGRADED and changes == 1
+    for _ in range(9):  # clean decisions push misses out: 3 in 20 (15 %) is still degraded
+        m.record(FAST, missed=False, now_s=t)
+        t += 0.5
+    frac = sum(mi for _, mi in m._events) / len(m._events)
+    assert 0.1 < frac <= 0.2 and m.health is Health.DEGRADED
+    while m.health is Health.DEGRADED:
+        m.record(FAST, missed=False, now_s=t)
+        t += 0.5
+    assert sum(mi for _, mi in m._events) / len(m._events) <= 0.1
+
+
 def test_exactly_20_percent_is_not_degraded():
     m = _monitor()
-    for i in range(20):
-        m.record(FAST, missed=(i % 5 == 0), now_s=i * 0.5)
-    assert m.health is Health.OK
+    states = [m.record(FAST, missed=(i % 5 == 4), now_s=i * 0.5) for i in range(20)]
+    assert states == [Health.OK] * 20
 
 
 def _plan(value: float) -> np.ndarray:
@@ -125,6 +164,10 @@ def test_budget_config_validates():
         BudgetConfig(budgets_ms=(("decode", 1.0),))
     with pytest.raises(ValueError):
         BudgetConfig(degraded_fraction=1.5)
+    with pytest.raises(ValueError):
+        BudgetConfig(recover_fraction=0.3)  # above the fraction that enters DEGRADED
+    with pytest.raises(ValueError):
+        BudgetConfig(degraded_min_decisions=0)
 
 
 def test_a_slow_planner_goes_degraded_and_never_publishes_its_late_plans():
