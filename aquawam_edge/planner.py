@@ -180,6 +180,7 @@ class Planner:
         self._lever = np.asarray(c.gripper_in_body_m, np.float64)
         self._dvl_plan = np.tile(self._neutral, (H, 1))  # the last plan made with the DVL
         self._dvl_age = H
+        self._dvl_before: tuple[np.ndarray, int] | None = None  # the reference the last decision replaced
         self._dr_dt = 0.0  # seconds since the dead reckoning last stepped (decide())
         self._steps_h = np.arange(H)
         self._v_dvl = np.zeros(3)
@@ -203,6 +204,7 @@ class Planner:
         dt = float(obs.dt_s) if np.isfinite(obs.dt_s) else K * DT_S
         dt = min(max(dt, 0.0), H * DT_S)  # a huge finite dt_s would overflow round(); H steps is the plan's end
         self._dvl_age = min(self._dvl_age + round(dt / DT_S), H)  # steps into the last DVL plan
+        self._dvl_before = None
         # Time the dead reckoning owes: a rejected decision's interval too, integrated by the next
         # decision that knows a velocity (DeadReckoner.step clips it to its max_step_s).
         self._dr_dt += dt
@@ -274,6 +276,7 @@ class Planner:
         # (trusted whole: a known goal change makes trust immediate) is the new reference: bounding
         # later blind decisions by a plan made for the old goal would steer them back toward it.
         if not blind or braking or obs.goal_changed:
+            self._dvl_before = (self._dvl_plan.copy(), self._dvl_age)
             self._dvl_plan[:] = plan
             self._dvl_age = 0
         s = S_FULL if in_reach or (holding and known) else S_VEH
@@ -313,6 +316,19 @@ class Planner:
                 return False
             piece()
         return True
+
+    def withdraw(self) -> None:
+        """The last decision's plan was not flown (the bridge dropped it as late): if it became
+        the trust bound's reference, the reference it replaced is put back, as old as it is now
+        (the next decision's dt ages it on). The rest stays: the dead reckoning and the trust
+        statistic follow the observations, not the plan, and a pulse decision's trim search for
+        the next one starts from this plan's predicted state, as after any decision that the next
+        does not follow at the plan's cadence (``_search_next_trim``)."""
+        if self._dvl_before is not None:
+            plan, age = self._dvl_before
+            self._dvl_plan[:] = plan
+            self._dvl_age = age
+            self._dvl_before = None
 
     def forget_object(self) -> None:
         """Drop the anchored object (the task schema moved on); pulses resume when one is seen."""

@@ -116,6 +116,11 @@ class _PlannerSource:
         return Plan(np.asarray(commands, np.float32), fresh=not rejected, degraded=health is Health.DEGRADED,
                     events=events, then=None if rejected or then is None else np.asarray(then, np.float32))
 
+    def dropped(self) -> None:
+        """The bridge stopped waiting before the last plan came (the worker's notice): it was
+        never flown, so the planner does not keep it as the blind flight's reference."""
+        self.planner.withdraw()
+
     def idle(self, pending=None) -> None:
         """After the plan is handed over (the bridge's decision worker): the next decision's
         observation-free work (Planner.prepare), timed. ``pending``: the worker's check for a

@@ -162,7 +162,9 @@ class DecisionWorker:
     """Runs the decision source on its own thread, one request at a time. A source with an
     ``idle(pending)`` method has it called after each plan is handed over (work for the next
     decision that needs no input); ``pending()`` says whether a request has come meanwhile, so the
-    source can stop and leave the rest to the decision. The request is taken when idle returns."""
+    source can stop and leave the rest to the decision. The request is taken when idle returns.
+    A source with a ``dropped()`` method has it called, before ``idle``, for a plan that came after
+    the bridge stopped waiting for it: the bridge never reads it, so the vehicle does not fly it."""
 
     def __init__(self, source: DecisionSource) -> None:
         self._source = source
@@ -171,9 +173,11 @@ class DecisionWorker:
         self._busy = False
         self._seq = 0
         self._result: tuple[int, Plan | None] | None = None
+        self._abandoned = 0  # the last request whose wait ended unanswered
         self._stop = False
         self.errors = 0  # decisions that raised
-        self.idle_errors = 0  # idle() calls that raised
+        self.idle_errors = 0  # idle() and dropped() calls that raised
+        self.dropped = 0  # plans that came after their wait ended
         self.last_error = ""
         # An idle() without a parameter (this worker's earlier protocol) is called without pending.
         idle = getattr(source, "idle", None)
@@ -203,7 +207,8 @@ class DecisionWorker:
         """(answered in time, plan) for request ``seq``."""
         with self._cv:
             ok = self._cv.wait_for(lambda: self._result is not None and self._result[0] == seq, timeout_s)
-            if not ok:
+            if not ok:  # under the lock: the worker posts this seq's plan after this, so sees it dropped
+                self._abandoned = seq
                 return False, None
             plan = self._result[1]  # type: ignore[index]
             self._result = None
@@ -225,14 +230,22 @@ class DecisionWorker:
             with self._cv:
                 self._busy = False
                 self._result = (seq, plan)
+                late = seq == self._abandoned
                 self._cv.notify_all()
-            idle = getattr(self._source, "idle", None)
-            if idle is not None:
-                try:
-                    idle(*self._idle_args)
-                except Exception as exc:  # noqa: BLE001 — as a failing decision: counted, the loop goes on
-                    self.idle_errors += 1
-                    self.last_error = f"idle: {type(exc).__name__}: {exc}"
+            if late:
+                self.dropped += 1
+                self._after("dropped", ())
+            self._after("idle", self._idle_args)
+
+    def _after(self, name: str, args: tuple) -> None:
+        """The source's ``dropped`` or ``idle``, where it has one; a failure is counted, the loop goes on."""
+        hook = getattr(self._source, name, None)
+        if hook is not None:
+            try:
+                hook(*args)
+            except Exception as exc:  # noqa: BLE001 — as a failing decision: counted, the loop goes on
+                self.idle_errors += 1
+                self.last_error = f"{name}: {type(exc).__name__}: {exc}"
 
     def close(self) -> None:
         with self._cv:

@@ -123,3 +123,63 @@ def test_a_source_without_idle_is_served_as_before():
         assert w.wait(seq, 2.0) == (True, 42) and w.errors == 0
     finally:
         w.close()
+
+
+class _Dropping(_Source):
+    """A source that takes ``slow_s`` over its plans marked slow and records dropped() calls."""
+
+    def __init__(self, slow_s: float) -> None:
+        super().__init__()
+        self.slow_s, self.drops, self.order = slow_s, [], []
+
+    def __call__(self, inp):
+        if "slow" in inp:
+            time.sleep(self.slow_s)
+        self.order.append(f"plan {inp}")
+        return super().__call__(inp)
+
+    def dropped(self) -> None:
+        self.drops.append(self.calls[-1])
+        self.order.append("dropped")
+
+    def idle(self, pending) -> None:
+        self.order.append("idle")
+        super().idle(pending)
+
+
+def test_a_plan_that_comes_after_its_wait_ended_is_reported_dropped_before_idle():
+    src = _Dropping(slow_s=0.3)
+    w = DecisionWorker(src)
+    try:
+        seq = w.request("a")
+        assert w.wait(seq, 2.0) == (True, "plan a")
+        seq = w.request("b slow")
+        assert w.wait(seq, 0.05) == (False, None)  # the bridge drops it
+        deadline = time.monotonic() + 3.0
+        while src.idles < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        seq = w.request("c")
+        assert w.wait(seq, 2.0) == (True, "plan c")
+        time.sleep(0.05)
+        assert src.drops == ["b slow"] and w.dropped == 1
+        assert src.order[:5] == ["plan a", "idle", "plan b slow", "dropped", "idle"]
+    finally:
+        w.close()
+
+
+def test_a_failing_dropped_is_counted_and_the_worker_goes_on():
+    class Failing(_Dropping):
+        def dropped(self) -> None:
+            raise RuntimeError("boom")
+
+    src = Failing(slow_s=0.2)
+    w = DecisionWorker(src)
+    try:
+        assert w.wait(w.request("a slow"), 0.02) == (False, None)
+        deadline = time.monotonic() + 3.0
+        while src.idles < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert w.idle_errors == 1 and w.last_error == "dropped: RuntimeError: boom"
+        assert w.wait(w.request("b"), 2.0) == (True, "plan b")
+    finally:
+        w.close()

@@ -348,3 +348,29 @@ def test_a_killed_aquawam_run_leaves_the_vehicle_neutral_and_says_why(tmp_path):
         finally:
             if proc.poll() is None:
                 proc.kill()
+
+
+def test_a_plan_the_bridge_dropped_is_not_the_blind_flights_reference():
+    """Over the wire a late DVL plan is never flown: the worker tells the source, and the planner's
+    trust reference stays the plan flown before it (blind decisions are bounded by what flew)."""
+    slow = _Slow(19)
+    planner = Planner(slow, ToyPredictor(35), play_library(16))
+    source = RuntimeSource(planner, WaypointGoal([(50.0, 0.0, 5.0)]))
+    bridge = Bridge(_TextLink(), source)
+    st = _level_state()
+    try:
+        slow.imagine = ToyPredictor.imagine.__get__(slow)  # on time
+        bridge._decide(st, source.observe_tick(st).context)
+        assert bridge.late_plans == 0
+        flown = planner._dvl_plan.copy()
+        np.testing.assert_array_equal(flown[:layout.K], bridge._plan_commands)
+        del slow.imagine  # late again: _Slow's 30 ms per round
+        bridge._decide(st, source.observe_tick(st).context)
+        assert bridge.late_plans == 1
+        deadline = time.monotonic() + 3.0
+        while bridge.worker.dropped < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert bridge.worker.dropped == 1
+        np.testing.assert_array_equal(planner._dvl_plan, flown)
+    finally:
+        bridge.worker.close()

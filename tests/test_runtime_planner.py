@@ -137,6 +137,35 @@ def test_blind_on_a_new_goal_the_trusted_decision_becomes_the_reference():
     assert np.abs(d2.commands[:, THRUSTERS] - ref[:, THRUSTERS]).max() <= beta * 2.0 + 1e-6
 
 
+def test_a_withdrawn_plan_gives_the_trust_bound_its_reference_back():
+    """A DVL decision whose plan the bridge dropped as late was never flown: withdraw() puts the
+    reference it replaced back (with the age the next decision goes on from), so blind decisions
+    are bounded by the plan last flown with the DVL. A blind decision sets no reference, so
+    withdrawing one changes nothing."""
+    p, w = _make()
+    for _ in range(4):
+        w.execute(p.decide(w.observe((0.12, 0.0, 0.0))).commands)
+    flown, age = p._dvl_plan.copy(), p._dvl_age
+    d = p.decide(w.observe((0.0, 0.12, 0.0)))  # a new goal, its plan dropped by the bridge
+    assert not np.array_equal(d.plan, flown) and p._dvl_age == 0
+    p.withdraw()
+    np.testing.assert_array_equal(p._dvl_plan, flown)
+    assert p._dvl_age == age + K and age == 0
+    p.withdraw()  # a second notice for the same decision changes nothing
+    np.testing.assert_array_equal(p._dvl_plan, flown)
+    obs = w.observe((0.0, 0.12, 0.0), dvl_valid=False)
+    obs.state[FULL.velocity] = np.nan
+    obs.state[FULL.altitude] = np.nan
+    d = p.decide(obs)
+    assert d.blind and d.adjusted == "trust" and p._dvl_age == 2 * K
+    ref = flown[np.minimum(2 * K + np.arange(H), H - 1)]
+    beta = p.config.alpha_floor + (1.0 - p.config.alpha_floor) * d.alpha
+    assert np.abs(d.plan[:, THRUSTERS] - ref[:, THRUSTERS]).max() <= beta * 2.0 + 1e-6
+    before = p._dvl_plan.copy()
+    p.withdraw()  # the blind decision replaced nothing
+    np.testing.assert_array_equal(p._dvl_plan, before)
+
+
 @pytest.mark.parametrize("p_hold", [np.nan, np.inf, 1.5, -0.1, "short"])
 def test_a_bad_outcome_head_output_rejects_the_plan(p_hold):
     """Like the predictor's: a non-finite or out-of-range p(hold), or not K of them, rejects the decision."""
