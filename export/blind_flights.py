@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from aquawam_edge.atomic import atomic_write_text, json_finite
-from export.dataset import BLIND_KIND, EpisodeSet
+from export.dataset import BLIND_KIND, EpisodeSet, fingerprint
 from export.train import estimator_report, held_out, load_checkpoint
 
 
@@ -30,6 +30,40 @@ def held_out_flights(es: EpisodeSet, config: dict | None = None) -> EpisodeSet:
     if not flights:
         raise SystemExit(f"{es.source}: no held-out blind flights (collect some with --blind N --extend)")
     return EpisodeSet(flights)
+
+
+def _without_flights(es: EpisodeSet) -> str:
+    """The fingerprint ``es`` had before its blind flights were added (``aquawam collect --extend``):
+    its other episodes under its settings less the blind kind (export.collect's settings without
+    blind flights: no count, duration or bundle for them; ``blind_bundle…`` keys in every format)."""
+    settings = dict(es.settings)
+    for key in ("counts", "seconds"):
+        if isinstance(settings.get(key), dict):
+            settings[key] = {k: v for k, v in settings[key].items() if k != BLIND_KIND}
+    for k in [k for k in settings if k.startswith("blind_")]:  # the flights' bundle, as each format named it
+        del settings[k]
+    return fingerprint(tuple(e for e in es.episodes if e.kind != BLIND_KIND), settings)
+
+
+def check_unseen(ck: Path, flights: EpisodeSet, es: EpisodeSet, fp: str, report: dict) -> None:
+    """SystemExit unless checkpoint ``ck`` (trained on the dataset of fingerprint ``fp``, its report
+    ``report``) trained on none of ``flights``: the split is the checkpoint's own only on the dataset
+    it was trained on; on that collection extended by more flights it can hold flights it trained on.
+    Known when its report lists the flights it trained on (since 2026-12-24), when it was trained on
+    ``es`` itself, or on ``es`` before its blind flights were added (a first bundle: none seen)."""
+    names = {e.name for e in flights.episodes}
+    trained = report.get("episodes", {}).get("blind_trained")
+    if trained is not None:
+        seen = sorted(names & set(trained))
+        if seen:
+            raise SystemExit(f"{ck}: trained on {len(seen)} of these held-out flights ({', '.join(seen[:3])}"
+                             f"{' …' if len(seen) > 3 else ''}): the split of {es.source} is not its own; "
+                             "score it on the collection it was trained on")
+        return
+    if fp not in (es.fingerprint, _without_flights(es)):
+        raise SystemExit(f"{ck}: trained on dataset {fp[:16]}…, not {es.source} ({es.fingerprint[:16]}…) nor "
+                         "that collection before its blind flights, and its report (from before 2026-12-24) does "
+                         "not list the flights it trained on: this split may hold some; score it on its own dataset")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"{ck}: no estimator in this checkpoint")
         # its own split: with another --seed or --held-out, the default split holds flights it trained on
         flights = held_out_flights(es, extra.get("report", {}).get("config"))
+        check_unseen(ck, flights, es, fp, extra.get("report", {}))
         r = estimator_report(models["estimator"], flights, withheld_only=True)
         out["checkpoints"][str(ck)] = {"dataset_fingerprint": fp, "n_flights": len(flights.episodes),
                                        "flights": [e.name for e in flights.episodes], **r}

@@ -27,7 +27,7 @@ import numpy as np
 from aquawam_edge.atomic import atomic_write, atomic_write_text
 from aquawam_edge.cli_args import count, nonnegative_float, positive_float, positive_int
 from aquawam_edge.errors import AquawamError
-from export.dataset import EpisodeReadError, EpisodeSet, unreadable_episodes
+from export.dataset import EpisodeReadError, EpisodeSet, episode_files, read_settings, unreadable_episodes
 
 #: first benchmark trial of each kind (the evaluation uses 0–39; these ranges never meet it)
 TRIAL0 = {"demo": 1000, "play_ou": 10000, "play_scenes": 20000, "play_deploy": 30000, "play_grasp": 40000,
@@ -168,26 +168,37 @@ def _extends(old: dict, new: dict) -> bool:
     return all(nc.get(k, 0) >= n and ns.get(k) == os_[k] for k, n in oc.items() if n) and set(os_) <= set(ns)
 
 
-def _check_settings(out: Path, settings: dict, extend: bool = False) -> None:
-    """extend: accept settings that plan more episodes than the folder's (``_extends``) and record
-    them; the episodes already there keep their names and content (each is a function of its name)."""
+def _check_settings(out: Path, settings: dict, extend: bool = False) -> bool:
+    """Whether ``settings`` may collect into ``out``; True when they must be recorded there (a new
+    folder, or extend: settings that plan more episodes than the folder's, ``_extends``; the
+    episodes already there keep their names and content, each a function of its name). Writes
+    nothing: ``collect`` records them once every other check has passed."""
     path = out / SETTINGS_FILE
-    if path.exists():
-        old = json.loads(path.read_text())
-        if old == settings:
-            return
-        if extend and _extends(old, settings):
-            atomic_write_text(path, json.dumps(settings, indent=1, sort_keys=True))
-            return
-        diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
-        hint = "" if extend else " (--extend adds episodes to a collection)"
-        if "blind_bundle" in old:  # written before the settings held the bundle's identity, not its path
-            hint += ("; its blind flights' settings name their bundle by path, as collections before "
-                     "2026-12-24 did: it can be trained on as it is, not resumed or extended")
-        raise SettingsMismatchError(f"{out} was collected with other settings (differing: {diff}); "
-                                    f"resume with the same ones or collect into a new folder{hint}")
-    else:
-        atomic_write_text(path, json.dumps(settings, indent=1, sort_keys=True))
+    if not path.exists():
+        return True
+    old = read_settings(path)
+    if old == settings:
+        return False
+    if extend and _extends(old, settings):
+        return True
+    diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
+    hint = "" if extend else " (--extend adds episodes to a collection)"
+    if "blind_bundle" in old:  # written before the settings held the bundle's identity, not its path
+        hint += ("; its blind flights' settings name their bundle by path, as collections before "
+                 "2026-12-24 did: it can be trained on as it is, not resumed or extended")
+    raise SettingsMismatchError(f"{out} was collected with other settings (differing: {diff}); "
+                                f"resume with the same ones or collect into a new folder{hint}")
+
+
+def _check_planned(out: Path, names: list[str]) -> None:
+    """Every episode file in ``out`` is one of the plan's: another (copied in, or of a larger
+    collection) would enter the dataset and its fingerprint though the settings do not plan it."""
+    planned = set(names)
+    extra = [p.name for p in episode_files(out) if p.stem not in planned]
+    if extra:
+        raise SettingsMismatchError(
+            f"{out}: {len(extra)} episode file(s) that these settings do not plan: {', '.join(extra[:3])}"
+            f"{' …' if len(extra) > 3 else ''}; move them away, or collect with the settings that planned them")
 
 
 def collect(out: str | Path, cfg: CollectConfig, workers: int = 1, progress: bool = True,
@@ -203,39 +214,59 @@ def collect(out: str | Path, cfg: CollectConfig, workers: int = 1, progress: boo
 
     if limit is not None and limit < 0:
         raise ValueError(f"limit must be ≥ 0 (or None for no limit), got {limit}")
+    planned = plan(cfg)
+    if not planned:
+        raise ValueError("nothing to collect: every episode count is 0")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     settings = cfg.settings()
-    _check_settings(out, settings, extend)
+    record = _check_settings(out, settings, extend)
+    names = [n for n, _, _ in planned]
+    _check_planned(out, names)
+    _check_readable(out, [n for n in names if (out / f"{n}.npz").exists()])
+    # every check passed: from here the folder changes
     (out / FINGERPRINT_FILE).unlink(missing_ok=True)  # stale from here on, whether or not this run finishes
-    for stale in out.glob(".*.tmp.npz"):  # a killed writer's temporary: never an episode
-        stale.unlink()
-    todo = [(n, k, t) for n, k, t in plan(cfg) if not (out / f"{n}.npz").exists()]
-    _check_readable(out, [n for n, _, _ in plan(cfg) if (out / f"{n}.npz").exists()])
-    done_before = len(plan(cfg)) - len(todo)
+    if record:
+        atomic_write_text(out / SETTINGS_FILE, json.dumps(settings, indent=1, sort_keys=True))
+    _remove_temporaries(out)  # a killed writer's: never an episode
+    todo = [(n, k, t) for n, k, t in planned if not (out / f"{n}.npz").exists()]
+    done_before = len(planned) - len(todo)
     if limit is not None:
         todo = todo[:limit]
     jobs = [(settings, n, k, t, str(out), cfg.blind_bundle) for n, k, t in todo]
     steps = closures = 0
     bar = tqdm(total=len(jobs), desc=f"collect {out.name}", unit="ep", disable=not progress)
-    if workers > 1 and len(jobs) > 1:
-        import export.play  # noqa: F401, PLC0415 - workers fork with the code the parent loaded, not later edits
-        with mp.get_context("fork").Pool(workers) as pool:
-            for _, n, c in pool.imap_unordered(_job, jobs):
+    try:
+        if workers > 1 and len(jobs) > 1:
+            import export.play  # noqa: F401, PLC0415 - workers fork with the code the parent loaded, not later edits
+            with mp.get_context("fork").Pool(min(workers, len(jobs))) as pool:
+                for _, n, c in pool.imap_unordered(_job, jobs):
+                    steps, closures = steps + n, closures + c
+                    bar.update()
+        else:
+            for j in jobs:
+                _, n, c = _job(j)
                 steps, closures = steps + n, closures + c
                 bar.update()
-    else:
-        for j in jobs:
-            _, n, c = _job(j)
-            steps, closures = steps + n, closures + c
-            bar.update()
-    bar.close()
-    summary = {"out": str(out), "planned": len(plan(cfg)), "already_there": done_before, "written": len(jobs),
+    except BaseException:
+        # A worker's failure (a full disk) ends the pool with SIGTERM, which skips the other workers'
+        # own clean-up: their half-written temporaries would hold the full disk until the next run.
+        _remove_temporaries(out)
+        raise
+    finally:
+        bar.close()
+    summary = {"out": str(out), "planned": len(planned), "already_there": done_before, "written": len(jobs),
                "steps_written": steps, "closures_written": closures, "plan_fingerprint": plan_fingerprint(cfg)}
-    if done_before + len(jobs) == len(plan(cfg)):
+    if done_before + len(jobs) == len(planned):
         summary["dataset_fingerprint"] = EpisodeSet.load(out).fingerprint
         atomic_write_text(out / FINGERPRINT_FILE, summary["dataset_fingerprint"] + "\n")
     return summary
+
+
+def _remove_temporaries(out: Path) -> None:
+    """Remove the writers' temporaries (dot-files, written and then renamed: never episodes)."""
+    for stale in out.glob(".*.tmp.npz"):
+        stale.unlink(missing_ok=True)
 
 
 def _check_readable(out: Path, names: list[str]) -> None:
@@ -295,6 +326,8 @@ def config_from_args(args: argparse.Namespace) -> CollectConfig:
 def run(args: argparse.Namespace) -> int:
     try:  # the settings, checked before anything is simulated
         cfg = config_from_args(args)
+        if not plan(cfg):
+            raise ValueError("nothing to collect: every episode count is 0")
         cfg.settings()  # a blind flight's bundle must exist and be readable
     except (ValueError, OSError) as exc:
         raise SystemExit(f"aquawam collect: {exc}") from None

@@ -116,19 +116,43 @@ def truth_fingerprint(episodes: tuple[Episode, ...]) -> str | None:
     return hashlib.sha256(json.dumps(listing).encode()).hexdigest()
 
 
-def _episode_files(folder: Path) -> list[Path]:
+def episode_files(folder: Path) -> list[Path]:
     """The episodes of a folder; dot-files are a writer's temporaries (written, then renamed)."""
     return sorted(p for p in folder.glob("*.npz") if not p.name.startswith("."))
 
 
 def _listing(folder: Path) -> tuple:
-    """(name, size, mtime) of the episodes and generator.json: what ``EpisodeSet.verify`` compares."""
-    files = _episode_files(folder) + [folder / "generator.json"]
-    return tuple((p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in files if p.exists())
+    """(name, size, mtime, inode, ctime) of the episodes and generator.json: what ``EpisodeSet.verify``
+    compares. The inode and the change time because size and mtime alone miss an episode replaced by
+    one of the same length whose mtime was kept (``cp -p``, ``rsync -t``, ``tar x``): a rename gives
+    a new inode, and no one can set the ctime back."""
+    files = episode_files(folder) + [folder / "generator.json"]
+    out = []
+    for p in files:
+        try:
+            st = p.stat()
+        except FileNotFoundError:  # gone between the listing and here: absent from the listing
+            continue
+        out.append((p.name, st.st_size, st.st_mtime_ns, st.st_ino, st.st_ctime_ns))
+    return tuple(out)
 
 
 class EpisodeReadError(AquawamError, ValueError):
-    """An episode file that is not a readable episode (truncated, a partial copy, not an .npz)."""
+    """An episode file that is not a readable episode (truncated, a partial copy, not an .npz), or a
+    collection's generator.json that is not its settings."""
+
+
+def read_settings(path: Path) -> dict:
+    """A collection's generator.json: a JSON object, or EpisodeReadError naming the file."""
+    try:
+        got = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise EpisodeReadError(f"{path} cannot be read as a collection's settings ({type(exc).__name__}: {exc}); "
+                               "restore it, or collect into a new folder") from None
+    if not isinstance(got, dict):
+        raise EpisodeReadError(f"{path} holds a JSON {type(got).__name__}, not a collection's settings (an object); "
+                               "restore it, or collect into a new folder")
+    return got
 
 
 def _read_episode(path: Path) -> Episode:
@@ -189,11 +213,11 @@ class EpisodeSet:
         folder = Path(folder)
         # listed before anything is read: an episode that lands during the read makes verify() look again
         listing = _listing(folder)
-        files = _episode_files(folder)
+        files = episode_files(folder)
         if not files:
             raise FileNotFoundError(f"no *.npz episodes in {folder}")
         gen = folder / "generator.json"
-        settings = json.loads(gen.read_text()) if gen.exists() else {}
+        settings = read_settings(gen) if gen.exists() else {}
         return cls([_read_episode(p) for p in files], settings, folder, listing)
 
     def verify(self) -> None:
@@ -216,6 +240,7 @@ class EpisodeSet:
                 f"dataset {self.source} changed during the run: its recorded truth (truth_current_body_m_s, "
                 f"thruster_efficiency; what --teach-token reads) was {was}, is now {is_}; train on a frozen copy"
             )
+        self._stat = now._stat  # the same content: the next check compares with this listing, not re-reads
 
     def select(self, keep) -> EpisodeSet:
         """A subset (same settings, not folder-backed), e.g. ``lambda e: e.kind not in PLAY_KINDS``."""

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from aquawam_edge.cli import main as aquawam
 from aquawam_edge.cli_args import nonnegative_float
+from export.dataset import read_settings
 
 #: The shipped recipe: optimiser steps per network at batch 64, paper widths (384 / 96); sized so
 #: that collect + train + export fit in 60 minutes on the shared 2-core machine, the two scales'
@@ -65,7 +66,7 @@ def _stage(timings: dict, name: str, argv: list[str]) -> None:
 
 def _has_blind_flights(data: Path) -> bool:
     gen = data / "generator.json"
-    return gen.exists() and bool(json.loads(gen.read_text())["counts"].get("blind"))
+    return gen.exists() and bool(read_settings(gen).get("counts", {}).get("blind"))
 
 
 def make_bundle(out: Path, data: Path, work: Path, workers: int, threads: int, fresh: bool,

@@ -593,7 +593,11 @@ def train_all(es: EpisodeSet, cfg: TrainConfig, scales=(L.VEHICLE.dim, L.FULL.di
     else:
         results = [_lane(train, held, S, cfg, check, then) for S, then in jobs]
     models, report = {}, {"dataset_fingerprint": es.fingerprint, "config": dataclasses.asdict(cfg),
-                          "episodes": {"train": len(train.episodes), "held_out": len(held.episodes)}}
+                          "episodes": {"train": len(train.episodes), "held_out": len(held.episodes),
+                                       # the runtime's own flights trained on: export.blind_flights
+                                       # scores a checkpoint only on flights it did not see
+                                       "blind_trained": sorted(e.name for e in train.episodes
+                                                               if e.kind == BLIND_KIND)}}
     if cfg.teach_token:  # the taught token's targets, which the dataset fingerprint leaves out
         report["truth_fingerprint"] = es.truth_fingerprint
     for m, r in results:

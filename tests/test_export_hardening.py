@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -455,3 +457,145 @@ def test_a_taught_tokens_truth_is_in_the_manifest_and_export_refuses_other_truth
     save(2.0)  # the same states and commands (the same dataset fingerprint), another current
     assert "recorded truth" in refused(["export", ckpt, "--out", tmp_path / "b2", "--data", data, "--no-fp16"],
                                         capsys)
+
+
+# --- 8. review of 2026-12-24: collection, dataset and training edges ------------------------------
+
+def test_an_episode_replaced_with_one_of_the_same_size_and_mtime_is_a_changed_dataset(tmp_path):
+    """What ``cp -p`` / ``rsync -t`` do: same name, same length (np.savez does not compress), the old
+    mtime put back. verify() compared name, size and mtime only, so the run went on."""
+    a = _save(synthetic_episodes(2, 60, L.FULL.dim, seed=0), tmp_path / "a")
+    b = _save(synthetic_episodes(2, 60, L.FULL.dim, seed=9), tmp_path / "b")
+    es = EpisodeSet.load(a)
+    target = sorted(a.glob("*.npz"))[0]
+    st = target.stat()
+    other = b / target.name
+    assert other.stat().st_size == st.st_size
+    os.replace(other, target)
+    os.utime(target, ns=(st.st_atime_ns, st.st_mtime_ns))
+    with pytest.raises(DatasetChangedError, match="fingerprint was"):
+        es.verify()
+
+
+def test_a_touched_but_equal_dataset_is_read_again_once_not_at_every_check(tmp_path, monkeypatch):
+    data = _save(synthetic_episodes(2, 60, L.FULL.dim), tmp_path / "d")
+    es = EpisodeSet.load(data)
+    for p in data.glob("*.npz"):
+        os.utime(p)
+    reads = []
+    real = D._read_episode
+    monkeypatch.setattr(D, "_read_episode", lambda p: reads.append(p) or real(p))
+    for _ in range(5):
+        es.verify()
+    assert len(reads) == 2  # one re-read of each episode, then the listing matches again
+
+
+@pytest.mark.parametrize("text", ["", "[1, 2]", '"x"', "{bad json"])
+def test_a_corrupt_generator_json_is_a_message_naming_it(text, tmp_path, monkeypatch, capsys, no_work):
+    monkeypatch.setattr(C, "_job", _fake_job)
+    C.collect(tmp_path / "g", _ou(1), progress=False)
+    (tmp_path / "g" / C.SETTINGS_FILE).write_text(text)
+    with pytest.raises(D.EpisodeReadError, match="generator.json"):
+        EpisodeSet.load(tmp_path / "g")
+    with pytest.raises(D.EpisodeReadError, match="generator.json"):
+        C.collect(tmp_path / "g", _ou(2), progress=False, extend=True)
+    assert "generator.json" in refused(["train", tmp_path / "g", "--no-progress"], capsys)
+
+
+def test_a_collection_of_nothing_is_refused_before_the_folder_is_made(tmp_path, capsys, no_work):
+    zero = ["--play-ou", "0", "--play-scenes", "0", "--play-deploy", "0", "--play-grasp", "0", "--demo", "0"]
+    assert "nothing to collect" in refused(["collect", tmp_path / "z", *zero, "--no-progress"], capsys)
+    with pytest.raises(ValueError, match="nothing to collect"):
+        C.collect(tmp_path / "z", C.CollectConfig(counts={k: 0 for k in C.TRIAL0}), progress=False)
+    assert not (tmp_path / "z").exists()
+
+
+def test_an_extend_refused_for_an_unreadable_episode_leaves_settings_and_fingerprint(tmp_path, monkeypatch):
+    """--extend used to record the larger settings (and drop FINGERPRINT) before the episodes there
+    were checked: the refusal left a folder whose settings planned what it did not hold."""
+    monkeypatch.setattr(C, "_job", _fake_job)
+    C.collect(tmp_path, _ou(2), progress=False)
+    settings, fp = (tmp_path / C.SETTINGS_FILE).read_text(), (tmp_path / FINGERPRINT).read_text()
+    first = sorted(tmp_path.glob("*.npz"))[0]
+    whole = first.read_bytes()
+    first.write_bytes(whole[:100])
+    with pytest.raises(D.EpisodeReadError):
+        C.collect(tmp_path, _ou(3), progress=False, extend=True)
+    assert (tmp_path / C.SETTINGS_FILE).read_text() == settings and (tmp_path / FINGERPRINT).read_text() == fp
+
+
+def test_episode_files_the_settings_do_not_plan_are_refused(tmp_path, monkeypatch):
+    monkeypatch.setattr(C, "_job", _fake_job)
+    C.collect(tmp_path / "small", _ou(2), progress=False)
+    C.collect(tmp_path / "big", _ou(4), progress=False)
+    for name in ("play_ou_00003.npz",):
+        (tmp_path / "small" / name).write_bytes((tmp_path / "big" / name).read_bytes())
+    with pytest.raises(C.SettingsMismatchError, match="do not plan: play_ou_00003.npz"):
+        C.collect(tmp_path / "small", _ou(2), progress=False)
+    assert (tmp_path / "small" / FINGERPRINT).exists()  # refused: the folder is as it was
+    C.collect(tmp_path / "small", _ou(4), progress=False, extend=True)  # the plan that has it: fine
+
+
+def _full_disk_job(args):
+    """play_ou_00000 fails on a full disk; the others are mid-write, for longer than the test runs."""
+    name = args[1]
+    if name == "play_ou_00000":
+        time.sleep(0.3)  # the others are mid-write by then
+        raise OSError(28, "No space left on device")
+    (Path(args[4]) / f".{name}.123.tmp.npz").write_bytes(b"half")
+    time.sleep(30)  # still writing when the pool is terminated
+    return name, 0, 0
+
+
+def test_a_full_disk_in_one_worker_leaves_no_temporaries_of_the_others(tmp_path, monkeypatch):
+    """The pool ends with SIGTERM when a worker fails, which skips the other workers' clean-up."""
+    monkeypatch.setattr(C, "_job", _full_disk_job)
+    with pytest.raises(OSError, match="No space"):
+        C.collect(tmp_path, _ou(3), workers=3, progress=False)
+    assert not list(tmp_path.glob(".*.tmp.npz"))
+
+
+def test_train_refuses_an_out_or_report_under_a_file_before_training(trained, tmp_path, capsys, no_work):
+    (tmp_path / "afile").write_text("x")
+    assert "--out" in refused(["train", trained[1], "--out", tmp_path / "afile" / "run", "--no-progress"], capsys)
+    assert "--out" in refused(["train", trained[1], "--out", tmp_path / "afile", "--no-progress"], capsys)
+    assert "--report" in refused(["train", trained[1], "--out", tmp_path / "run", "--report",
+                                  tmp_path / "afile" / "r.json", "--no-progress"], capsys)
+    assert "--report" in refused(["train", trained[1], "--out", tmp_path / "run", "--report", tmp_path,
+                                  "--no-progress"], capsys)
+
+
+def test_blind_flights_refuses_a_checkpoint_that_trained_on_flights_of_the_split(tmp_path, monkeypatch):
+    """A checkpoint trained on a collection, scored on that collection with more flights: the split
+    there can hold flights it trained on. Known from its report's blind_trained (since 2026-12-24);
+    a report without it is scored only on its own dataset or that dataset before its flights."""
+    es = _with_blind_flights()
+    data = _save(es, tmp_path / "data")
+    loaded = EpisodeSet.load(data)
+    config = dataclasses.asdict(TrainConfig())
+    held = {e.name for e in held_out(loaded, config).episodes if e.kind == "blind"}
+    monkeypatch.setattr(BF, "estimator_report", lambda *_a, **_k: {})
+    est = {"estimator": VelocityEstimator(EstimatorConfig(**TINY))}
+
+    def score(name, fp, report):
+        ck = tmp_path / f"{name}.pt"
+        save_checkpoint(ck, est, fp, {"report": {"config": config, **report}})
+        return BF.main([str(ck), "--data", str(data)])
+
+    assert score("own", loaded.fingerprint, {}) == 0  # its own dataset
+    assert score("listed", "other", {"episodes": {"blind_trained": ["blind_09999"]}}) == 0
+    with pytest.raises(SystemExit, match="trained on 1 of these held-out flights"):
+        score("seen", "other", {"episodes": {"blind_trained": [sorted(held)[0]]}})
+    with pytest.raises(SystemExit, match="not list the flights"):
+        score("unknown", "f" * 64, {})
+    first = EpisodeSet([e for e in loaded.episodes if e.kind != "blind"], loaded.settings)
+    assert score("first", first.fingerprint, {}) == 0  # the collection before its flights: none seen
+
+
+def test_the_training_report_lists_the_blind_flights_it_trained_on():
+    es = _with_blind_flights()
+    _, report = train_all(es, TrainConfig(steps=1, progress=False, width=16, token_dim=4, estimator_steps=1,
+                                          outcome_steps=1), scales=(es.state_dim,))
+    train, _ = es.split(TrainConfig().held_out_fraction, TrainConfig().seed)
+    assert report["episodes"]["blind_trained"] == sorted(e.name for e in train.episodes if e.kind == "blind")
+    assert report["episodes"]["blind_trained"]
