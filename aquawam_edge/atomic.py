@@ -15,7 +15,8 @@ from typing import IO, Callable
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[IO], object], binary: bool = True) -> None:
-    """Write ``path`` through ``write(f)``: temporary file, fsync, ``os.replace``; on any error the
+    """Write ``path`` through ``write(f)``: temporary file, fsync, ``os.replace``, fsync of the folder
+    (so the rename, not only the data, survives a power cut); on any error before the rename the
     temporary is removed and ``path`` is left as it was."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
@@ -30,6 +31,22 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO], object], binary:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+    _fsync_folder(path.parent)
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Make a rename in ``folder`` durable; a filesystem or platform that cannot open or sync a
+    folder (Windows, some network mounts) keeps the rename it has, as before."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
