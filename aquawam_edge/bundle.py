@@ -7,8 +7,10 @@ Only numpy, onnxruntime and the standard library are used: this module ships on 
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
+import stat
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -31,6 +33,11 @@ COMMAND_TOL = InputBounds().command_tol
 #: Roles (and state widths) a bundle must hold for the runtime to plan, estimate and grasp.
 REQUIRED = (("predictor", L.VEHICLE.dim), ("predictor", L.FULL.dim), ("estimator", L.VEHICLE.dim),
             ("outcome", L.FULL.dim), ("candidates", None))
+#: The largest listed file a bundle may hold (the shipped graphs are a few MB): a larger one is refused
+#: by its size before it is hashed or read, so a stray multi-GB file costs neither the memory nor the time.
+MAX_FILE_BYTES = 1 << 30
+#: The largest manifest.json (the shipped one is about 10 kB).
+MAX_MANIFEST_BYTES = 16 << 20
 MANIFEST_KEYS = ("format_version", "layouts", "command_layout", "dt_s", "K", "H", "history", "files",
                  "dataset_fingerprint", "code_revision", "created_utc")
 
@@ -115,9 +122,15 @@ class Bundle:
     candidates: np.ndarray
 
     def model_path(self, role: str, state_dim: int | None = None, dtype: str = "float32") -> Path:
-        for f in self.files.values():
-            if f.role == role and f.dtype == dtype and (state_dim is None or f.state_dim == state_dim):
-                return f.path
+        """The one file of ``role`` (at ``state_dim``, any when None) and ``dtype``; BundleError when there
+        is none or, with ``state_dim`` None, more than one (load_bundle refuses two at the same state_dim)."""
+        found = [f for f in self.files.values()
+                 if f.role == role and f.dtype == dtype and (state_dim is None or f.state_dim == state_dim)]
+        if len(found) == 1:
+            return found[0].path
+        if found:
+            raise BundleError(f"bundle {self.root} has {len(found)} {dtype} {role} files "
+                              f"({', '.join(sorted(f.name for f in found))}): give the state_dim")
         raise BundleError(f"bundle {self.root} has no {dtype} {role} graph for state_dim={state_dim}")
 
     def model_bytes(self, role: str, state_dim: int | None = None, dtype: str = "float32") -> bytes:
@@ -126,11 +139,9 @@ class Bundle:
         refused, never run)."""
         path = self.model_path(role, state_dim, dtype)
         entry = next(f for f in self.files.values() if f.path == path)
-        data = path.read_bytes()
-        digest = hashlib.sha256(data).hexdigest()
-        if digest != entry.sha256:
-            raise BundleMismatchError(self.root, [f"{entry.name} sha256: expected {entry.sha256}, found {digest} "
-                                                  "(changed since the bundle was verified)"])
+        data, diff = _read_verified(entry)
+        if diff is not None:
+            raise BundleMismatchError(self.root, [f"{diff} (changed since the bundle was verified)"])
         return data
 
     @property
@@ -139,11 +150,61 @@ class Bundle:
 
 
 def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
+    """SHA-256 of the file at ``path``, read in 1 MiB blocks (memory does not grow with the file)."""
     with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
+        return _sha256_stream(fh)
+
+
+def _sha256_stream(fh) -> str:
+    h = hashlib.sha256()
+    for block in iter(lambda: fh.read(1 << 20), b""):
+        h.update(block)
     return h.hexdigest()
+
+
+def _what_is(path: Path) -> str:
+    """What is at ``path`` in words, for a message that expected a regular file there."""
+    try:
+        mode = path.lstat().st_mode
+    except FileNotFoundError:
+        return "no such file"
+    except OSError as exc:
+        return f"an entry that cannot be examined ({exc.strerror or type(exc).__name__})"
+    for test, words in ((stat.S_ISLNK, "a symbolic link"), (stat.S_ISREG, "a regular file"),
+                        (stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a named pipe (FIFO)"),
+                        (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
+                        (stat.S_ISBLK, "a block device")):
+        if test(mode):
+            return words
+    return f"a special file (mode {mode:o})"
+
+
+def _size(n: int) -> str:
+    return f"{n} bytes ({n / (1 << 20):.1f} MiB)"
+
+
+def _read_verified(f: BundleFile) -> tuple[bytes | None, str | None]:
+    """(the bytes of ``f``, None) when it is a regular file of at most MAX_FILE_BYTES whose SHA-256 is the
+    manifest's, else (None, the difference). The hash is streamed first, so a wrong or oversized file is
+    never held in memory; the bytes read after it are hashed again, so they are what matched."""
+    try:
+        with open(f.path, "rb") as fh:  # callers have refused links and non-files; this opens no FIFO
+            info = os.fstat(fh.fileno())
+            if not stat.S_ISREG(info.st_mode):
+                return None, f"{f.name}: expected a regular file, found {_what_is(f.path)}"
+            if info.st_size > MAX_FILE_BYTES:
+                return None, f"{f.name}: expected at most {_size(MAX_FILE_BYTES)}, found {_size(info.st_size)}"
+            digest = _sha256_stream(fh)
+            if digest != f.sha256:
+                return None, f"{f.name} sha256: expected {f.sha256}, found {digest}"
+            fh.seek(0)
+            data = fh.read(info.st_size + 1)  # read(n) allocates n: the checked size, not the cap
+    except OSError as exc:
+        return None, f"{f.name}: expected a readable file, found an error: {exc.strerror or exc}"
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != f.sha256:  # written to between the two reads
+        return None, f"{f.name} sha256: expected {f.sha256}, found {digest} (the file changed while it was read)"
+    return data, None
 
 
 def _diff_layout(what: str, expected: dict, found) -> list[str]:
@@ -279,9 +340,15 @@ def _check_run(f: BundleFile, sess, inputs: dict, outputs: dict) -> list[str]:
     return diffs
 
 
-def _check_candidates(f: BundleFile) -> tuple[list[str], np.ndarray | None]:
+def _check_candidates(f: BundleFile, data: bytes) -> tuple[list[str], np.ndarray | None]:
+    """The candidates array of ``data`` (the file's verified bytes, never the file again) if it is one."""
+    labels = [f"{f.name} {key}: expected {'null' if want is None else repr(want)} for the candidates, found {got!r}"
+              for key, want, got in (("state_dim", None, f.state_dim), ("opset", None, f.opset),
+                                     ("dtype", "float32", f.dtype)) if got != want]
+    if labels:
+        return labels, None
     try:
-        with np.load(f.path, allow_pickle=False) as z:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
             cand = z["candidates"]
     except Exception as exc:  # a corrupt archive: zipfile, KeyError, ValueError …
         return [f"{f.name}: expected an npz with 'candidates', found {type(exc).__name__}: {exc}"], None
@@ -346,12 +413,53 @@ def _unlisted(root: Path, listed: dict) -> list[str]:
             if p.is_file() and p.name != MANIFEST and p.name not in listed]
 
 
+def _duplicates(files: dict) -> list[str]:
+    """Two files the runtime could not tell apart: the same role, state_dim and dtype (any two candidates
+    files). The runtime loads one file per role and width, so the other would be verified but never run,
+    and which one runs would follow the names' sort order."""
+    groups: dict[str, list[str]] = {}
+    for f in files.values():
+        what = "candidates file" if f.role == "candidates" else f"{f.dtype} {f.role} graph at state_dim {f.state_dim}"
+        groups.setdefault(what, []).append(f.name)
+    return [f"files: expected one {what}, found {len(names)}: {', '.join(sorted(names))}"
+            for what, names in groups.items() if len(names) > 1]
+
+
 def _number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
 
 
 def _integer(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _read_manifest(root: Path):
+    """The parsed manifest.json of ``root``: a regular file of the folder itself (a link is refused as a
+    listed file's is: it could point anywhere, and change), UTF-8 JSON; BundleMismatchError otherwise."""
+    mpath = root / MANIFEST
+    if mpath.is_symlink():
+        raise BundleMismatchError(root, [f"{MANIFEST}: expected a file in the bundle, found a symbolic link to "
+                                         f"{os.readlink(mpath)}"])
+    if not mpath.is_file():
+        what = _what_is(mpath)
+        # an export killed between its two renames leaves the previous bundle beside the folder
+        aside = sorted(p for p in root.parent.glob(f".{root.name}.old.*") if (p / MANIFEST).is_file())
+        hint = (f" (an interrupted export left the previous bundle at {aside[-1]}: move it back to {root})"
+                if aside else "")
+        found = "none" if what == "no such file" else what
+        raise BundleMismatchError(root, [f"{MANIFEST}: expected a file, found {found} in {root}{hint}"])
+    try:
+        size = mpath.stat().st_size
+        if size > MAX_MANIFEST_BYTES:
+            raise BundleMismatchError(root, [f"{MANIFEST}: expected at most {_size(MAX_MANIFEST_BYTES)}, found {_size(size)}"])
+        return json.loads(mpath.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise BundleMismatchError(root, [f"{MANIFEST}: expected UTF-8 JSON, found a parse error: {exc}"]) from None
+    except RecursionError:  # json nests by recursion: "[" * 200000 exhausts the interpreter's stack
+        raise BundleMismatchError(root, [f"{MANIFEST}: expected JSON, found one nested too deeply to parse"]) from None
+    except OSError as exc:
+        raise BundleMismatchError(root, [f"{MANIFEST}: expected a readable file, found an error: "
+                                         f"{exc.strerror or exc}"]) from None
 
 
 def load_bundle(path: str | Path, *, open_sessions: bool = True, require=REQUIRED) -> Bundle:
@@ -361,17 +469,7 @@ def load_bundle(path: str | Path, *, open_sessions: bool = True, require=REQUIRE
     and that its inputs and outputs are the contract's (about 0.1 s per graph).
     """
     root = Path(path)
-    mpath = root / MANIFEST
-    if not mpath.is_file():
-        # an export killed between its two renames leaves the previous bundle beside the folder
-        aside = sorted(p for p in root.parent.glob(f".{root.name}.old.*") if (p / MANIFEST).is_file())
-        hint = (f" (an interrupted export left the previous bundle at {aside[-1]}: move it back to {root})"
-                if aside else "")
-        raise BundleMismatchError(root, [f"{MANIFEST}: expected a file, found none in {root}{hint}"])
-    try:
-        manifest = json.loads(mpath.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise BundleMismatchError(root, [f"{MANIFEST}: expected JSON, found a parse error: {exc}"]) from None
+    manifest = _read_manifest(root)
     if not isinstance(manifest, dict):
         raise BundleMismatchError(root, [f"{MANIFEST}: expected a JSON object, found {type(manifest).__name__}"])
     version = manifest.get("format_version")
@@ -398,15 +496,14 @@ def load_bundle(path: str | Path, *, open_sessions: bool = True, require=REQUIRE
             diffs.append(f"{name}: expected a file in the bundle, found a symbolic link to {os.readlink(f.path)}")
             continue
         if not f.path.is_file():
-            diffs.append(f"{name}: listed in the manifest, found no such file")
+            diffs.append(f"{name}: listed in the manifest, found {_what_is(f.path)}")
             continue
-        data = f.path.read_bytes()
-        digest = hashlib.sha256(data).hexdigest()
-        if digest != f.sha256:
-            diffs.append(f"{name} sha256: expected {f.sha256}, found {digest}")
+        data, diff = _read_verified(f)
+        if diff is not None:
+            diffs.append(diff)
             continue
         if f.role == "candidates":
-            d, candidates = _check_candidates(f)
+            d, candidates = _check_candidates(f, data)
             diffs += d
         else:  # every graph, whatever its file is called: the role, not the name, says what the runtime loads
             diffs += _check_onnx(f, data, open_sessions)
@@ -414,10 +511,13 @@ def load_bundle(path: str | Path, *, open_sessions: bool = True, require=REQUIRE
                 diffs += _check_velocity_scale(f.name, data, manifest.get("velocity_std_m_s"))
         del data
     diffs += _unlisted(root, listed)
+    diffs += _duplicates(files)
     have = {(f.role, f.state_dim) for f in files.values() if f.dtype == "float32"}
     for role, dim in require:
         if (role, dim) not in have:
-            diffs.append(f"files: expected a float32 {role} (state_dim {dim}), found none")
+            other = [f"{f.name} (state_dim {f.state_dim}, dtype {f.dtype!r})" for f in files.values() if f.role == role]
+            diffs.append(f"files: expected a float32 {role} (state_dim {dim}), found "
+                         + (f"only {', '.join(other)}" if other else "none"))
     if diffs:
         raise BundleMismatchError(root, diffs)
     return Bundle(root, manifest, files, candidates)

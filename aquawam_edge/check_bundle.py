@@ -7,7 +7,7 @@ import json
 import sys
 
 from aquawam_edge.bundle import load_bundle
-from aquawam_edge.errors import BundleMismatchError
+from aquawam_edge.errors import BundleMismatchError, first_line
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,11 +21,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         bundle = load_bundle(args.path, open_sessions=not args.no_sessions)
     except BundleMismatchError as exc:
-        if args.json:
-            print(json.dumps({"ok": False, "path": exc.path, "differences": exc.differences}, indent=1))
-        else:
-            print(exc, file=sys.stderr)
-        return 1
+        return _refused(args, exc.path, exc.differences, str(exc))
+    except (MemoryError, OSError, RecursionError) as exc:  # load_bundle names what it foresees; never a traceback
+        line = f"{type(exc).__name__}: {first_line(exc)}"
+        return _refused(args, args.path, [line], f"bundle {args.path} could not be checked: {line}")
     m = bundle.manifest
     if args.json:
         print(json.dumps({"ok": True, "path": str(bundle.root), "files": sorted(bundle.files),
@@ -39,6 +38,14 @@ def run(args: argparse.Namespace) -> int:
     print(f"  candidates: {bundle.candidates.shape[0]} candidate command sequences of {bundle.candidates.shape[1]} steps")
     print(f"  trust: {trust_line(m.get('trust'))}")
     return 0
+
+
+def _refused(args: argparse.Namespace, path: str, differences: list[str], message: str) -> int:
+    if args.json:
+        print(json.dumps({"ok": False, "path": str(path), "differences": differences}, indent=1))
+    else:
+        print(message, file=sys.stderr)
+    return 1
 
 
 def trust_line(trust: dict | None) -> str:

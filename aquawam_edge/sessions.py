@@ -17,12 +17,19 @@ per-session pools only; the Python API has no spin control for the global pools 
 keeps onnxruntime's default spinning. ``spin_control_effective`` says which case a config is in.
 Sessions that only check a graph (bundle verification, export parity) take ``following_process``'s
 config, so they work on either side of the global pool's creation without choosing for the process.
+TensorRT engines are cached whenever TensorRT is requested (``trt_cache_dir``); never without it.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import functools
+import glob
 import hashlib
+import importlib
 import importlib.metadata
+import logging
 import os
 import threading
 from dataclasses import dataclass, field, replace
@@ -53,6 +60,16 @@ _OPT_LEVELS = {
     "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
     "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
 }
+#: Where TensorRT engines are cached when ``SessionConfig.trt_cache_root`` is None: this variable's
+#: folder when it is set, else DEFAULT_TRT_CACHE.
+TRT_CACHE_ENV = "AQUAWAM_TRT_CACHE"
+DEFAULT_TRT_CACHE = "~/.cache/aquawam/trt"
+#: ``warmup_runs`` of a session that is never run before its caller warms it up itself, or that only
+#: checks a graph (CHECK_CONFIG; imagination's rollout graph, warmed up by OnnxPredictor.use_token_split).
+NO_WARMUP = 0
+
+log = logging.getLogger(__name__)
+
 _ORT_TYPES = {"tensor(float)": np.float32, "tensor(double)": np.float64, "tensor(int64)": np.int64,
               "tensor(int32)": np.int32, "tensor(bool)": np.bool_, "tensor(float16)": np.float16}
 
@@ -71,8 +88,15 @@ class SessionConfig:
         16.3 ms for a two-round decision with per-session spinning pools).
     allow_spinning: keep pool threads spinning between runs (off: the 2-core machine is shared).
     optimization_level: "disable", "basic", "extended" or "all".
-    warmup_runs: runs with zero inputs before a session reports ready.
-    trt_cache_root: folder under which TensorRT engines are cached, keyed per model and versions.
+    warmup_runs: runs with zero inputs before a session reports ready (an integer >= 0). ``NO_WARMUP``
+        (0) is for a session whose caller warms it up itself or that only checks a graph (CHECK_CONFIG):
+        a session the decisions run with 0 would raise NotReadyError at the first decision.
+    trt_cache_root: folder under which TensorRT engines (and TensorRT's timing cache) are cached, one
+        sub-folder per model hash, runtime versions and ``trt_fp16`` (``engine_cache_dir``). Used
+        whenever TensorRT is requested; None: ``$AQUAWAM_TRT_CACHE`` if set, else
+        ``~/.cache/aquawam/trt``. Without TensorRT nothing is read or created. With TensorRT of an
+        unknown version (``tensorrt_version``), or a folder that cannot be created, no cache is used
+        (a warning is logged): an engine keyed on a wrong version could be a stale one.
     trt_fp16: let TensorRT build fp16 engines.
     """
 
@@ -87,15 +111,26 @@ class SessionConfig:
     trt_fp16: bool = False
 
     def __post_init__(self) -> None:
+        if self.providers is not None:
+            # a str is iterable: "CPUExecutionProvider" would become 20 one-letter providers
+            if isinstance(self.providers, (str, bytes)) or not isinstance(self.providers, (tuple, list)):
+                raise ValueError(f"providers must be None (auto) or a tuple of provider names, got {self.providers!r}"
+                                 + (f" (write ({self.providers!r},))" if isinstance(self.providers, str) else ""))
+            if not self.providers or not all(isinstance(p, str) and p for p in self.providers):
+                raise ValueError(f"providers must be None (auto) or a non-empty tuple of names, got {self.providers!r}")
+            object.__setattr__(self, "providers", tuple(self.providers))  # a list, frozen and hashable
         if self.optimization_level not in _OPT_LEVELS:
             raise ValueError(f"optimization_level {self.optimization_level!r} not in {sorted(_OPT_LEVELS)}")
-        if self.intra_op_threads < 0 or self.inter_op_threads < 0:
-            raise ValueError(f"thread counts must be >= 0, got intra {self.intra_op_threads}, "
-                             f"inter {self.inter_op_threads}")
-        if self.warmup_runs < 0:
-            raise ValueError(f"warmup_runs must be >= 0, got {self.warmup_runs}")
-        if self.providers is not None and len(self.providers) == 0:
-            raise ValueError("providers must be None (auto) or a non-empty tuple")
+        for key in ("intra_op_threads", "inter_op_threads", "warmup_runs"):
+            v = getattr(self, key)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"{key} must be an integer >= 0, got {v!r}")
+        for key in ("global_thread_pool", "allow_spinning", "trt_fp16"):
+            if not isinstance(getattr(self, key), bool):
+                raise ValueError(f"{key} must be True or False, got {getattr(self, key)!r}")
+        if self.trt_cache_root is not None and not (isinstance(self.trt_cache_root, (str, os.PathLike))
+                                                    and str(self.trt_cache_root)):
+            raise ValueError(f"trt_cache_root must be None or a folder, got {self.trt_cache_root!r}")
 
     @property
     def spin_control_effective(self) -> bool:
@@ -123,20 +158,79 @@ def check_providers(name: str, requested: tuple[str, ...], active: tuple[str, ..
 
 
 def runtime_versions() -> dict[str, str]:
-    """Versions that invalidate a compiled engine: onnxruntime, CUDA and TensorRT (if installed)."""
-    out = {"onnxruntime": ort.__version__, "cuda": str(getattr(ort, "cuda_version", "") or "none")}
-    for dist in ("tensorrt", "tensorrt-cu12", "tensorrt_libs"):
+    """Versions that invalidate a compiled engine: onnxruntime, CUDA and TensorRT ("none" when unknown)."""
+    return {"onnxruntime": ort.__version__, "cuda": str(getattr(ort, "cuda_version", "") or "none"),
+            "tensorrt": tensorrt_version() or "none"}
+
+
+def tensorrt_version() -> str | None:
+    """TensorRT's version, or None: from its pip distribution, else its Python module (JetPack installs
+    one without pip metadata), else ``getInferLibVersion()`` of libnvinfer.so (a JetPack with no Python
+    bindings), else ``$AQUAWAM_TENSORRT_VERSION``. Every failure is a fallthrough, never an error."""
+    for dist in ("tensorrt", "tensorrt-cu12", "tensorrt-cu11", "tensorrt_libs"):
         try:
-            out["tensorrt"] = importlib.metadata.version(dist)
-            break
-        except importlib.metadata.PackageNotFoundError:
+            return importlib.metadata.version(dist)
+        except Exception:  # noqa: BLE001 — PackageNotFoundError, or a broken distribution's metadata
             continue
-    out.setdefault("tensorrt", os.environ.get("AQUAWAM_TENSORRT_VERSION", "none"))
-    return out
+    return _tensorrt_module_version() or _libnvinfer_version() or os.environ.get("AQUAWAM_TENSORRT_VERSION") or None
+
+
+@functools.lru_cache(maxsize=1)
+def _tensorrt_module_version() -> str | None:
+    try:
+        version = importlib.import_module("tensorrt").__version__
+    except Exception:  # noqa: BLE001 — ImportError, or a broken install failing as it loads its libraries
+        return None
+    return str(version) if version else None
+
+
+@functools.lru_cache(maxsize=1)
+def _libnvinfer_version() -> str | None:
+    names = [ctypes.util.find_library("nvinfer"), "libnvinfer.so", "libnvinfer.so.10", "libnvinfer.so.8"]
+    for pattern in ("/usr/lib/*-linux-gnu/libnvinfer.so*", "/usr/local/cuda*/lib*/libnvinfer.so*"):
+        names += sorted(glob.glob(pattern))
+    for name in dict.fromkeys(n for n in names if n):
+        try:
+            fn = ctypes.CDLL(name).getInferLibVersion
+            fn.restype, fn.argtypes = ctypes.c_int32, []
+            version = int(fn())
+        except Exception:  # noqa: BLE001 — OSError (no such library), AttributeError (no such symbol)
+            continue
+        if version > 0:
+            return decode_infer_lib_version(version)
+    return None
+
+
+def decode_infer_lib_version(version: int) -> str:
+    """"major.minor.patch" of ``getInferLibVersion()``: major·10000 + minor·100 + patch from TensorRT 10,
+    major·1000 + minor·100 + patch before (NvInferVersion.h)."""
+    if version >= 100000:
+        return f"{version // 10000}.{version // 100 % 100}.{version % 100}"
+    return f"{version // 1000}.{version // 100 % 10}.{version % 100}"
+
+
+def trt_cache_dir(config: SessionConfig, model_bytes: bytes) -> Path | None:
+    """The engine cache folder of ``model_bytes`` under ``config`` (see ``SessionConfig.trt_cache_root``),
+    created; None, with a warning, where no cache can be used. Call only when TensorRT is requested."""
+    versions = runtime_versions()
+    if versions["tensorrt"] == "none":
+        log.warning("TensorRT is requested but its version is unknown (no tensorrt distribution, module or "
+                    "libnvinfer.so found; set AQUAWAM_TENSORRT_VERSION): engines are not cached, so each start "
+                    "builds them again")
+        return None
+    root = config.trt_cache_root or os.environ.get(TRT_CACHE_ENV) or DEFAULT_TRT_CACHE
+    try:
+        cache = engine_cache_dir(Path(root).expanduser(), model_bytes, {**versions, "trt_fp16": str(config.trt_fp16)})
+        cache.mkdir(parents=True, exist_ok=True)
+    except (OSError, RuntimeError) as exc:  # RuntimeError: "~" with no home directory
+        log.warning("TensorRT engine cache under %s cannot be used (%s): engines are not cached", root, exc)
+        return None
+    return cache
 
 
 def engine_cache_dir(root: str | os.PathLike, model_bytes: bytes, versions: Mapping[str, str] | None = None) -> Path:
-    """``root/<sha256(model)[:16]>-<sha256(versions)[:12]>``: a new model or runtime never reuses an engine."""
+    """``root/<sha256(model)[:16]>-<sha256(versions)[:12]>``: a new model or runtime never reuses an engine.
+    ``versions``: runtime_versions() and the settings that change the engine (trt_fp16)."""
     versions = runtime_versions() if versions is None else versions
     model_key = hashlib.sha256(model_bytes).hexdigest()[:16]
     version_key = hashlib.sha256(repr(sorted(versions.items())).encode()).hexdigest()[:12]
@@ -179,10 +273,10 @@ def following_process(config: SessionConfig) -> SessionConfig:
     return replace(config, global_thread_pool=True, intra_op_threads=_pool_sizes[0], inter_op_threads=_pool_sizes[1])
 
 
-#: The session of a check (bundle verification, export parity): CPU, one thread, no warm-up; pass it
-#: through :func:`following_process`.
+#: The session of a check (bundle verification, export parity): CPU, one thread, no warm-up (it is run
+#: once by the check itself, never by a decision); pass it through :func:`following_process`.
 CHECK_CONFIG = SessionConfig(providers=(CPU,), intra_op_threads=1, inter_op_threads=1, global_thread_pool=False,
-                             warmup_runs=0)
+                             warmup_runs=NO_WARMUP)
 
 
 def _session_options(config: SessionConfig) -> ort.SessionOptions:
@@ -206,14 +300,15 @@ def _session_options(config: SessionConfig) -> ort.SessionOptions:
 def _provider_entries(requested: tuple[str, ...], config: SessionConfig, model_bytes: bytes) -> list:
     entries: list = []
     for p in requested:
-        if p == TENSORRT and config.trt_cache_root is not None:
-            cache = engine_cache_dir(config.trt_cache_root, model_bytes)
-            cache.mkdir(parents=True, exist_ok=True)
-            entries.append((p, {"trt_engine_cache_enable": "True", "trt_engine_cache_path": str(cache),
-                                "trt_timing_cache_enable": "True", "trt_timing_cache_path": str(cache),
-                                "trt_fp16_enable": "True" if config.trt_fp16 else "False"}))
-        else:
+        if p != TENSORRT:
             entries.append(p)
+            continue
+        options = {"trt_fp16_enable": "True" if config.trt_fp16 else "False"}
+        cache = trt_cache_dir(config, model_bytes)
+        if cache is not None:
+            options.update({"trt_engine_cache_enable": "True", "trt_engine_cache_path": str(cache),
+                            "trt_timing_cache_enable": "True", "trt_timing_cache_path": str(cache)})
+        entries.append((p, options))
     return entries
 
 

@@ -17,6 +17,10 @@ _OBJ = np.zeros(S_FULL, bool)
 _OBJ[FULL.object_pos.start:FULL.object_rot.stop] = True
 
 
+def _finite_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
 @dataclass(frozen=True)
 class InputBounds:
     """Plausible ranges of the inputs; anything outside rejects the plan (DESIGN.md §11.8)."""
@@ -33,6 +37,13 @@ class InputBounds:
     command_tol: float = 1e-3
 
     def __post_init__(self) -> None:
+        # NaN fails every comparison, here and in InputCheck: a NaN bound would reject every input, silently
+        for key, value in vars(self).items():
+            pair = key in ("depth_m", "altitude_m")
+            parts = tuple(value) if pair and isinstance(value, (tuple, list)) else (value,)
+            if len(parts) != (2 if pair else 1) or not all(_finite_number(v) for v in parts):
+                want = "(low, high), two finite numbers" if pair else "a finite number"
+                raise ValueError(f"InputBounds {key}: expected {want}, found {value!r}")
         if min(self.velocity_m_s, self.angular_rate_rad_s, self.accel_m_s2, self.joint_pos, self.joint_vel,
                self.object_pos_m, self.object_rot_rad) <= 0 or self.depth_m[0] >= self.depth_m[1] \
                 or self.altitude_m[0] >= self.altitude_m[1] or self.command_tol < 0:
