@@ -20,7 +20,7 @@ import numpy as np
 from .errors import BundleError, NotReadyError
 from .graph_split import ROWS, split_at_gru, split_at_history
 from .layout import COMMAND_DIM, FULL, HISTORY, VEHICLE, H, K
-from .sessions import ManagedSession, SessionConfig, create_session
+from .sessions import NO_WARMUP, ManagedSession, SessionConfig, create_session
 from .trust import TrustConfig
 
 if TYPE_CHECKING:  # the planner imports nothing of this module; Networks.planner imports it when called
@@ -383,7 +383,8 @@ def token_split_sessions(model: bytes, config: SessionConfig, name: str, gru: bo
     if split is None:
         return None
     token = create_session(split.token_model, config, name=f"{name}_token")
-    rollout = create_session(split.rollout_model, replace(config, warmup_runs=0), name=f"{name}_rollout")
+    # NO_WARMUP: OnnxPredictor.use_token_split warms the rollout up itself, with the token's real output
+    rollout = create_session(split.rollout_model, replace(config, warmup_runs=NO_WARMUP), name=f"{name}_rollout")
     gru_split, note = None, "not asked for"
     if gru:
         try:
@@ -502,7 +503,12 @@ def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_ba
     (falls back to the whole graph when the graph has no such cut). history_prefix: with the token
     split, let the predictors run the token's GRU over the rows a coming history shares with the last
     one ahead of time (OnnxPredictor.prepare_history, Planner.prepare). shards: the predictors' batch
-    shards (OnnxPredictor), with config.intra_op_threads = 1 one core each."""
+    shards (OnnxPredictor), with config.intra_op_threads = 1 one core each. config.warmup_runs must
+    be ≥ 1: these sessions are the decisions' (a session never warmed up is not ready, so 0 would
+    fail at the first decision instead of here)."""
+    if config.warmup_runs < 1:
+        raise ValueError(f"networks_from_bundle: warmup_runs must be >= 1 for the decisions' sessions, "
+                         f"got {config.warmup_runs}")
 
     def graph(role: str, dim: int) -> bytes:  # the verified bytes (Bundle.model_bytes), read once
         read = getattr(bundle, "model_bytes", None)

@@ -170,3 +170,16 @@ def test_the_tensorrt_version_is_none_only_when_every_look_up_fails(monkeypatch)
     assert SS.tensorrt_version() is None and SS.runtime_versions()["tensorrt"] == "none"
     monkeypatch.setenv("AQUAWAM_TENSORRT_VERSION", "10.1.0")
     assert SS.runtime_versions()["tensorrt"] == "10.1.0"
+
+
+def test_the_decisions_networks_refuse_sessions_without_warm_up():
+    """warmup_runs=0 is for check sessions; the decisions' would raise NotReadyError at the first
+    decision, so networks_from_bundle refuses it at start-up, before any session is made."""
+    from aquawam_edge.imagination import networks_from_bundle
+
+    class NoBundle:  # never read: the check comes first
+        def model_bytes(self, *_a):
+            raise AssertionError("a session was made")
+
+    with pytest.raises(ValueError, match="warmup_runs must be >= 1"):
+        networks_from_bundle(NoBundle(), SS.SessionConfig(providers=("CPUExecutionProvider",), warmup_runs=0))
