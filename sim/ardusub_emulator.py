@@ -63,7 +63,9 @@ def attitude_message(time_boot_ms: int, attitude_rad: np.ndarray, rate_rad_s: np
 
 
 def _i16(v: float) -> int:
-    return int(min(max(round(v), -32768), 32767))
+    """An int16 field; a non-finite reading (a failed sensor) goes out as 0: these IMU fields have no
+    "unknown" value in MAVLink, and ``round(nan)`` would raise out of the server loop."""
+    return int(min(max(round(v), -32768), 32767)) if math.isfinite(v) else 0
 
 
 def _imu_units(accel_m_s2: np.ndarray, rate_rad_s: np.ndarray) -> list[int]:
@@ -184,8 +186,9 @@ class EmulatorConfig:
         if len(self.motor_directions) != 8 or any(d not in (-1, 1) for d in self.motor_directions):
             raise ValueError(f"motor_directions must be eight ±1, found {self.motor_directions}")
         for name in ("fs_gcs_timeout_s", "fs_pilot_timeout_s", "rc_override_time_s", "heartbeat_period_s"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be > 0, found {getattr(self, name)}")
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):  # NaN never comes due: a silent heartbeat
+                raise ValueError(f"{name} must be finite and > 0, found {value}")
 
 
 @dataclass

@@ -27,12 +27,82 @@ log = logging.getLogger("aquawam.sitl")
 CodecStats = FrameStats  #: the SITL side counts what the companion side counts
 
 
+class SigningState:
+    """The MAVLink 2 signing state of one system, shared by all its links (MAVLink signing spec).
+
+    One key, one table of the newest timestamp seen per incoming stream (link id, system,
+    component), so a frame accepted on one port is a replay on every other; and one outgoing
+    timestamp, strictly increasing across the links and never behind the wall clock
+    (``wall_timestamp``: 10 µs units since 2015-01-01), so a receiver's 60 s new-stream window
+    closes on a captured frame in real time, not after 6 million packets.
+    ``allow_unsigned_ids``: message ids accepted unsigned. The key is never printed or logged.
+    """
+
+    def __init__(self, key: bytes, allow_unsigned_ids: Iterable[int] = (), initial_timestamp: int = 0,
+                 wall_timestamp: Callable[[], int] | None = None) -> None:
+        if len(key) != 32:
+            raise ValueError(f"signing key must be 32 bytes, found {len(key)} bytes")
+        self.secret_key = bytes(key)
+        self.allow_unsigned_ids = frozenset(int(i) for i in allow_unsigned_ids)
+        self.stream_timestamps: dict[tuple[int, int, int], int] = {}
+        self._wall = wall_timestamp or signing_timestamp_now
+        self._timestamp = int(initial_timestamp)
+
+    def __repr__(self) -> str:  # never the key
+        return f"SigningState(streams={len(self.stream_timestamps)})"
+
+    @property
+    def timestamp(self) -> int:
+        """The next outgoing timestamp: the newest sent or seen, or the wall clock if that is later."""
+        return max(self._timestamp, int(self._wall()))
+
+    @timestamp.setter
+    def timestamp(self, value: int) -> None:
+        self._timestamp = max(self._timestamp, int(value))  # a clock stepped back never rewinds it
+
+    def link(self, link_id: int) -> "_LinkSigning":
+        """What one link's pymavlink object signs and checks with (``link_id`` in [0, 255])."""
+        if not 0 <= link_id <= 255:
+            raise ValueError(f"link_id must be in [0, 255], found {link_id}")
+        return _LinkSigning(self, link_id)
+
+
+class _LinkSigning:
+    """pymavlink's ``MAVLinkSigning`` for one link: its own link id and counters; the key, the
+    replay table and the outgoing timestamp are the shared :class:`SigningState`'s."""
+
+    def __init__(self, state: SigningState, link_id: int) -> None:
+        self._state = state
+        self.link_id = link_id
+        self.sign_outgoing = True
+        self.allow_unsigned_callback = lambda _mav, msg_id: msg_id in state.allow_unsigned_ids
+        self.sig_count = self.badsig_count = self.goodsig_count = self.unsigned_count = self.reject_count = 0
+
+    @property
+    def secret_key(self) -> bytes:
+        return self._state.secret_key
+
+    @property
+    def stream_timestamps(self) -> dict[tuple[int, int, int], int]:
+        return self._state.stream_timestamps
+
+    @property
+    def timestamp(self) -> int:
+        return self._state.timestamp
+
+    @timestamp.setter
+    def timestamp(self, value: int) -> None:
+        self._state.timestamp = value
+
+
 class MavlinkCodec:
     """Encode and decode MAVLink 2 (ardupilotmega) for one link, with optional signing.
 
-    ``signing_key`` (32 bytes) signs everything sent and rejects inbound frames that are unsigned,
-    signed with another key, or replayed (timestamp not newer than the last one of that stream),
-    except message ids in ``allow_unsigned_ids``. The key is never printed or logged.
+    With ``signing`` (a :class:`SigningState`, shared by the links of one system) or a
+    ``signing_key`` (32 bytes: a state of this link's own), everything sent is signed with
+    ``link_id`` and inbound frames are rejected when unsigned, signed with another key, or
+    replayed (timestamp not newer than the last one of that stream on any link of the state),
+    except message ids in the state's ``allow_unsigned_ids``. The key is never printed or logged.
     """
 
     def __init__(
@@ -44,20 +114,17 @@ class MavlinkCodec:
         initial_timestamp: int | None = None,
         allow_unsigned_ids: Iterable[int] = (),
         datagram: bool = True,
+        signing: SigningState | None = None,
     ) -> None:
         self._mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self._parser = FrameParser(self._mav, datagram=datagram)
         self.stats = self._parser.stats
+        if signing is not None and signing_key is not None:
+            raise ValueError("give a signing_key or a shared signing state, not both")
         if signing_key is not None:
-            if len(signing_key) != 32:
-                raise ValueError(f"signing key must be 32 bytes, found {len(signing_key)} bytes")
-            allowed = frozenset(int(i) for i in allow_unsigned_ids)
-            s = self._mav.signing
-            s.secret_key = bytes(signing_key)
-            s.sign_outgoing = True
-            s.link_id = link_id
-            s.timestamp = signing_timestamp_now() if initial_timestamp is None else initial_timestamp
-            s.allow_unsigned_callback = lambda _mav, msg_id: msg_id in allowed
+            signing = SigningState(signing_key, allow_unsigned_ids, initial_timestamp or 0)
+        if signing is not None:
+            self._mav.signing = signing.link(link_id)
 
     @property
     def signing(self) -> bool:

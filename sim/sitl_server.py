@@ -39,10 +39,12 @@ from firmware_bridge.camera_stream import CameraSender
 from sim.dvl_server import DvlServer
 from sim.cameras import Water
 from sim.env import AquaEnv, EnvConfig, EpisodeSpec
-from sim.mavlink_transport import MavlinkCodec, UdpEndpoint, local_host_for
+from sim.mavlink_transport import MavlinkCodec, SigningState, UdpEndpoint, local_host_for
 from sim.sitl_vehicle import EnvTelemetry
 
 _CONTROL = frozenset({"RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL"})
+#: MAVLink 2 signing link ids of the SITL's two ports (a receiver hearing both sees two streams)
+COMPANION_LINK_ID, GCS_LINK_ID = 0, 1
 
 
 #: The SITL reads the same key-file format as the companion (firmware_bridge.signing).
@@ -98,6 +100,8 @@ class SitlConfig:
             raise ValueError(f"signing key must be 32 bytes, found {len(self.signing_key)} bytes")
         if self.cameras and self.camera_peer is None:
             raise ValueError(f"cameras {self.cameras} need a camera_peer to send to")
+        if not (math.isfinite(self.dvl_rate_hz) and self.dvl_rate_hz > 0):  # NaN: silent; inf: every poll
+            raise ValueError(f"dvl_rate_hz must be finite and > 0, found {self.dvl_rate_hz}")
         if not 0 < self.camera_hz <= 10:
             raise ValueError(f"camera_hz must be in (0, 10], found {self.camera_hz}")
         if self.task is not None and self.episode is not None:
@@ -145,8 +149,10 @@ class Sitl:
         self.env = AquaEnv(env_cfg)
         try:  # a port that is taken must not leave the ones already opened bound
             obs, info = self.env.reset(seed=seed, options={"episode": episode})
+            # the A50 stamps in Unix-epoch µs: wall time at sim time 0, then sim time (one base)
+            self.dvl_epoch_us = time.time_ns() // 1000
             self.telemetry = EnvTelemetry(info["sensors"], np.array(episode.position_ned_m),
-                                          object_pose_gripper=_object_pose(obs))
+                                          object_pose_gripper=_object_pose(obs), epoch_us=self.dvl_epoch_us)
             self._ticks = 0
             self.clock = self.sim_time_s if c.lockstep else time.monotonic
             self.emulator = ArduSubEmulator(self.telemetry, c.emulator, self.clock)
@@ -170,12 +176,16 @@ class Sitl:
     def _open_io(self, water: Water) -> None:
         """The sockets, the tlog and the cameras, in that order (:meth:`close` frees what exists)."""
         c = self.config
-        codec = lambda: MavlinkCodec(c.emulator.sysid, c.emulator.compid, signing_key=c.signing_key)  # noqa: E731
-        self.companion = UdpEndpoint("companion", codec(), bind=c.companion_bind)
+        # one signing state for the vehicle: a frame accepted on one port is a replay on the other,
+        # and the two links sign distinct streams (link ids) from one increasing timestamp
+        self.signing = None if c.signing_key is None else SigningState(c.signing_key)
+        codec = lambda link_id: MavlinkCodec(c.emulator.sysid, c.emulator.compid,  # noqa: E731
+                                             signing=self.signing, link_id=link_id)
+        self.companion = UdpEndpoint("companion", codec(COMPANION_LINK_ID), bind=c.companion_bind)
         self.endpoints.append(self.companion)
         if c.gcs_peer:  # the endpoint resolves the peer's name itself
             bind = (local_host_for(c.gcs_peer[0], c.companion_bind[0]), 0)
-            self.gcs = UdpEndpoint("gcs", codec(), bind=bind, peer=c.gcs_peer)
+            self.gcs = UdpEndpoint("gcs", codec(GCS_LINK_ID), bind=bind, peer=c.gcs_peer)
             self.endpoints.append(self.gcs)
         if c.tlog_path is not None:  # what a ground station on the GCS port sees, and what it sent
             from sim.sitl_tlog import TlogWriter
@@ -185,7 +195,7 @@ class Sitl:
             logged.codec.encode = self.tlog.tee(logged.codec.encode)
             self._tlog_endpoint = logged
         self.dvl = DvlServer(self.telemetry.dvl_velocity, self.telemetry.dvl_position, *c.dvl_bind,
-                             velocity_rate_hz=c.dvl_rate_hz, clock=self.clock)
+                             velocity_rate_hz=c.dvl_rate_hz, clock=self.clock, epoch_us=self.dvl_epoch_us)
         self._boat = None
         if self.spec is not None and getattr(self.spec, "boat", None) is not None:
             from sim.scenes import BOAT_BODY

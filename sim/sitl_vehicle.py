@@ -49,12 +49,14 @@ class EnvTelemetry:
 
     ``start_position_ned_m`` (3,): the EKF origin's offset, i.e. where the vehicle was launched;
     ``object_pose_gripper`` (6,) or None: the object in the gripper frame (the env's full-state
-    channels), as :meth:`observe` takes it.
+    channels), as :meth:`observe` takes it. ``epoch_us``: the Unix time (µs) of sim time 0, the
+    base of the DVL's timestamps (the DVL server's ``epoch_us``).
     """
 
     def __init__(self, frame: SensorFrame, start_position_ned_m: np.ndarray, ctrl_dt_s: float = 0.1,
-                 object_pose_gripper: np.ndarray | None = None) -> None:
+                 object_pose_gripper: np.ndarray | None = None, epoch_us: int = 0) -> None:
         self._dt_s = ctrl_dt_s
+        self._epoch_us = int(epoch_us)
         self._start = np.asarray(start_position_ned_m, dtype=np.float64).copy()
         self._xy = self._start[:2].copy()
         self._travelled_m = 0.0
@@ -113,9 +115,10 @@ class EnvTelemetry:
 
     # --- the DVL's own reports -----------------------------------------------------------------
     def dvl_velocity(self) -> DvlVelocitySample:
-        """The A50 velocity report of the latest ping (no lock: velocity and altitude None)."""
+        """The A50 velocity report of the latest ping (no lock: velocity and altitude None), valid at
+        the frame's sim time in Unix-epoch µs."""
         d = self.frame.dvl
-        t_us = int(round(self.frame.time_s * 1e6))
+        t_us = self._epoch_us + int(round(self.frame.time_s * 1e6))
         if not d.valid:
             return DvlVelocitySample(None, None, time_of_validity_us=t_us)
         v = tuple(float(a) for a in d.velocity_body_m_s)
@@ -128,7 +131,7 @@ class EnvTelemetry:
             position_m=tuple(float(a) for a in rel),  # type: ignore[arg-type]
             std_m=0.01 + 0.01 * self._travelled_m,  # A50 dead reckoning: about 1 % of distance
             attitude_rad=tuple(float(a) for a in self._rpy),  # type: ignore[arg-type]
-            ts_s=float(self.frame.time_s),
+            ts_s=self._epoch_us * 1e-6 + float(self.frame.time_s),  # Unix seconds, as the A50's ts
             status=0 if self.frame.dvl.valid else 1,
         )
 

@@ -28,8 +28,9 @@ def test_dvl_json_reads_invalid_after_a_scheduled_dropout():
             pos = [r for r in readings if isinstance(r, DvlPositionReading)]
             assert len(vel) >= 18 and len(pos) >= 8 and client.malformed == 0
             # the env's step clock sums 0.1 s steps (0.999…9 at step 10): the boundary ping may go either way
-            before = [r for r in vel if r.time_of_validity_us < (DROPOUT_S - 0.05) * 1e6]
-            after = [r for r in vel if r.time_of_validity_us > (DROPOUT_S + 0.05) * 1e6]
+            sim_us = lambda r: r.time_of_validity_us - sitl.dvl_epoch_us  # noqa: E731 (Unix µs → sim µs)
+            before = [r for r in vel if sim_us(r) < (DROPOUT_S - 0.05) * 1e6]
+            after = [r for r in vel if sim_us(r) > (DROPOUT_S + 0.05) * 1e6]
             assert before and after
             assert all(r.valid and r.altitude_m > 0 and r.fom_m_s < 0.1 for r in before)
             assert all(not r.valid and r.altitude_m == -1.0 for r in after)
