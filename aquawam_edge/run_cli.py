@@ -427,6 +427,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         report["waypoints_reached"], report["waypoints"] = source.goal.index, len(source.goal.waypoints)
     report["imu_rejected"] = bridge.store.rejected
+    lost = getattr(bridge.link, "lost", None)
+    if lost is not None:  # a TCP autopilot link closed by its far end: nothing could be sent after it
+        report["link_lost"] = lost
     if stopped_by is not None:
         report["stopped_by"] = stopped_by
     text = json.dumps(report, indent=1)
@@ -441,6 +444,9 @@ def run(args: argparse.Namespace) -> int:
         print(text)
     except OSError:  # no terminal left (SIGHUP): the report is in --json, if one was asked for
         pass
+    if lost is not None:
+        raise SystemExit(f"aquawam run: the MAVLink link was lost ({lost}); the vehicle's own failsafe acts "
+                         "(the report is above)")
     return 0 if done() else 1
 
 

@@ -627,10 +627,15 @@ class Bridge:
 
     # --- real time --------------------------------------------------------------------------------
     def run(self, duration_s: float = math.inf, should_stop: Callable[[], bool] = lambda: False) -> None:
-        """Tick every ``period_s`` on time.monotonic until ``duration_s`` or ``should_stop()``.
-        A tick that starts more than a period late is not made up (the schedule restarts)."""
+        """Tick every ``period_s`` on time.monotonic until ``duration_s``, ``should_stop()``, or the
+        link is lost for good (``Link.lost``: a stream's peer closed it; nothing can be sent any
+        more, and the autopilot's own failsafe acts). A tick that starts more than a period late is
+        not made up (the schedule restarts)."""
         start = next_t = time.monotonic()
         while not should_stop() and time.monotonic() - start < duration_s:
+            if getattr(self.link, "lost", None) is not None:
+                log.warning("the MAVLink link is lost (%s): the bridge stops", self.link.lost)
+                return
             self.tick()
             next_t += self.config.period_s
             now = time.monotonic()

@@ -21,6 +21,7 @@ from firmware_bridge import ardusub as A
 from firmware_bridge.arm_wire import JointAssembler, JointStateReading, ObjectPoseReading, object_pose_from_message
 
 _G = A.GRAVITY_M_S2
+_UINT16_UNKNOWN = 65535  #: MAVLink's "not known" for a uint16 field (SYS_STATUS.voltage_battery)
 
 
 @dataclass(frozen=True)
@@ -71,7 +72,7 @@ class ServoOutputReading:
 @dataclass(frozen=True)
 class SysStatusReading:
     t_s: float
-    voltage_v: float
+    voltage_v: float  # NaN: the autopilot does not know (voltage_battery = UINT16_MAX)
     comm_errors: int
 
 
@@ -198,9 +199,12 @@ def reading_from_message(msg: Any, t_s: float, vehicle_sysid: int = A.VEHICLE_SY
         if _finite(*vals):
             return LocalPositionReading(t_s, vals[:3], vals[3:])
     elif kind == "SERVO_OUTPUT_RAW":
+        if getattr(msg, "port", 0) != 0:
+            return None  # port 1 carries servos 17..32, not 1..16
         return ServoOutputReading(t_s, tuple(int(getattr(msg, f"servo{i}_raw")) for i in range(1, 17)))
     elif kind == "SYS_STATUS":
-        return SysStatusReading(t_s, msg.voltage_battery / 1000.0, int(msg.errors_comm))
+        mv = msg.voltage_battery
+        return SysStatusReading(t_s, math.nan if mv == _UINT16_UNKNOWN else mv / 1000.0, int(msg.errors_comm))
     elif kind == "VFR_HUD":
         if _finite(msg.groundspeed, msg.climb):
             return VfrHudReading(t_s, math.radians(msg.heading), float(msg.groundspeed), float(msg.climb), int(msg.throttle))
@@ -288,6 +292,12 @@ def parse_dvl_line(line: bytes | str, t_s: float) -> DvlVelocityReading | DvlPos
 
 #: Line types an A50 sends that carry nothing for the bridge and are expected: command answers.
 DVL_EXPECTED_OTHER_TYPES = frozenset({"response"})
+#: Distinct ignored line types tracked one by one (an A50 has a handful); the rest share
+#: :data:`DVL_OTHER_TYPES`, so a sender of ever-new types cannot grow the bookkeeping.
+MAX_DVL_IGNORED_KINDS = 16
+MAX_DVL_TYPE_CHARS = 20  #: a tracked type is cut to this many characters (the event text shows as many)
+#: The shared bucket's key: longer than any cut type, so no line's type can be it.
+DVL_OTHER_TYPES = "(other types, not tracked)"
 
 
 def _parse_dvl_line(line: bytes | str, t_s: float) -> tuple[Any, DvlVelocityReading | DvlPositionReading | None]:
@@ -333,12 +343,21 @@ class DvlLineReader:
         self._buf = bytearray()
         self.malformed = 0
         #: well-formed lines of another type, by type (None: a line without one, as json_v1 firmware
-        #: sends): what the bridge cannot use, counted so that a DVL that never yields a reading says why
+        #: sends): what the bridge cannot use, counted so that a DVL that never yields a reading says why.
+        #: At most MAX_DVL_IGNORED_KINDS types (cut to MAX_DVL_TYPE_CHARS), then DVL_OTHER_TYPES.
         self.ignored: Counter = Counter()
+        self._skipping = False  # inside an over-long line already counted: drop up to its newline
 
     def reset(self) -> None:
         """Forget a partial line (a new connection must not continue the old stream's last line)."""
         self._buf.clear()
+        self._skipping = False
+
+    def _ignore(self, kind: Any) -> None:
+        key = kind[:MAX_DVL_TYPE_CHARS] if isinstance(kind, str) else None
+        if key not in self.ignored and len(self.ignored) >= MAX_DVL_IGNORED_KINDS:
+            key = DVL_OTHER_TYPES
+        self.ignored[key] += 1
 
     def feed(self, data: bytes) -> list[DvlVelocityReading | DvlPositionReading]:
         """Append ``data``; return the readings of the complete lines in it."""
@@ -347,12 +366,18 @@ class DvlLineReader:
         while True:
             nl = self._buf.find(b"\n")
             if nl < 0:
-                if len(self._buf) > MAX_DVL_LINE_BYTES:
+                if self._skipping:
+                    self._buf.clear()
+                elif len(self._buf) > MAX_DVL_LINE_BYTES:
                     self.malformed += 1
                     self._buf.clear()
+                    self._skipping = True  # its end, when it comes, is no line of its own
                 return out
             line = bytes(self._buf[:nl]).strip()
             del self._buf[: nl + 1]
+            if self._skipping:
+                self._skipping = False
+                continue
             if not line:
                 continue
             if len(line) > MAX_DVL_LINE_BYTES:
@@ -366,7 +391,7 @@ class DvlLineReader:
             if r is not None:
                 out.append(r)
             else:
-                self.ignored[kind if isinstance(kind, str) else None] += 1
+                self._ignore(kind)
 
 
 class DvlEvent(NamedTuple):
@@ -606,9 +631,12 @@ class DvlClient:
         if len(self.reader.ignored) > len(self._announced):
             for kind in set(self.reader.ignored) - self._announced:
                 self._announced.add(kind)
-                if kind not in DVL_EXPECTED_OTHER_TYPES:
-                    self._event("DVL lines without a type ignored (json_v1?)" if kind is None else
-                                f"DVL type {''.join(ch for ch in kind if ch.isprintable())[:20]!r} ignored")
+                if kind == DVL_OTHER_TYPES:
+                    self._event(f"DVL: over {MAX_DVL_IGNORED_KINDS} line types ignored")
+                elif kind is None:
+                    self._event("DVL lines without a type ignored (json_v1?)")
+                elif kind not in DVL_EXPECTED_OTHER_TYPES:
+                    self._event(f"DVL type {''.join(ch for ch in kind if ch.isprintable())!r} ignored")  # cut already
         return readings
 
     def close(self) -> None:
