@@ -25,6 +25,8 @@ from sim.tasks.registry import FAMILIES, SUBFAMILIES, TASKS, UnknownTaskError, g
 from sim.tasks.worlds import PERTURBATIONS, PerturbationError, trial_spec
 
 EPISODE_DIR = "episodes"
+#: What a run folder's trials were flown with beyond their records: the learned policies' bundle.
+RUN_FILE = "run.json"
 
 
 def plan_trials(tasks: str | list[str], trials: int | None, perturbation: str = "none") -> tuple[list[tuple[str, int]], list[str]]:
@@ -56,11 +58,57 @@ def run_one(policy: str, task: str, trial: int, perturbation: str, dvl_dropout: 
 
 
 class RunFolderMismatchError(ValueError):
-    """A run folder whose records are another policy's, perturbation's or DVL protocol's."""
+    """A run folder whose records are another policy's, perturbation's, DVL protocol's or bundle's."""
+
+
+def policy_bundle(policy: str) -> str | None:
+    """The bundle a learned policy flies (AQUAWAM_BUNDLE, else its default), None for the others."""
+    if not policy.startswith("aquawam"):
+        return None
+    from benchmarks.runtime_policy import DEFAULT_BUNDLE, ablation_bundle
+
+    return str(os.environ.get("AQUAWAM_BUNDLE") or DEFAULT_BUNDLE) if policy == "aquawam" \
+        else ablation_bundle(policy.removeprefix("aquawam-"))
+
+
+def _check_bundle(folder: Path, policy: str, has_records: bool) -> None:
+    """A learned policy's run folder records its bundle's identity (export.collect.bundle_identity:
+    the manifest less provenance) and is resumed only with the same bundle: trials of two bundles
+    in one table would be no one's. A folder from before this record (2026-12-24) is taken as it
+    is, and records the bundle from then on."""
+    bundle = policy_bundle(policy)
+    if bundle is None:
+        return
+    from export.collect import bundle_identity
+
+    try:
+        identity = bundle_identity(bundle)
+    except (OSError, ValueError) as exc:
+        raise RunFolderMismatchError(f"{folder}: the bundle of {policy!r} cannot be read: {exc}") from None
+    path = folder / RUN_FILE
+    if path.exists():
+        try:
+            was = json.loads(path.read_text(encoding="utf-8")).get("bundle_identity")
+        except (OSError, ValueError, AttributeError) as exc:
+            raise RunFolderMismatchError(f"{path} cannot be read ({exc}); give another --out") from None
+        if was != identity:
+            raise RunFolderMismatchError(
+                f"{folder} holds trials flown with another bundle (identity {str(was)[:12]}…, this run's "
+                f"{bundle}: {identity[:12]}…); give another --out")
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps({"policy": policy, "bundle": bundle, "bundle_identity": identity,
+                                        "recorded_from": "a folder with trials" if has_records else "the start"},
+                                       indent=1) + "\n")
 
 
 def _run_one_star(args):
-    return run_one(*args)
+    """A worker's trial; an exception becomes ("error", job, message), so one trial that cannot be
+    run (a diverged simulation, a policy's error) does not end the others."""
+    try:
+        return run_one(*args)
+    except Exception as exc:  # noqa: BLE001 — reported per trial by evaluate, not recorded
+        return ("error", args, f"{type(exc).__name__}: {exc}")
 
 
 def _save_episode(folder: Path, record: TrialRecord, commands: np.ndarray, states: np.ndarray) -> None:
@@ -72,30 +120,41 @@ def _save_episode(folder: Path, record: TrialRecord, commands: np.ndarray, state
 def evaluate(policy: str, plan: list[tuple[str, int]], folder: Path, perturbation: str = "none",
              dvl_dropout: bool = False, workers: int = 1, progress: bool = True) -> RecordStore:
     """Run every trial of ``plan`` not yet in ``folder``; returns the store. A folder that holds
-    trials of another policy, perturbation or DVL protocol is refused (its trials are not these)."""
+    trials of another policy, perturbation, DVL protocol or bundle is refused (its trials are not
+    these). A trial that raises is not recorded (a resume runs it again); ``store.errors`` lists
+    them as ((task, trial), message)."""
     store = RecordStore(folder)
+    records = store.load()
     want = (policy, perturbation, bool(dvl_dropout))
-    other = sorted({(r.policy, r.perturbation, r.dvl_dropout) for r in store.load()} - {want})
+    other = sorted({(r.policy, r.perturbation, r.dvl_dropout) for r in records} - {want})
     if other:
         raise RunFolderMismatchError(
             f"{folder} holds trials of policy {other[0][0]!r}, perturbation {other[0][1]!r}, dvl_dropout "
             f"{other[0][2]} (this run: {policy!r}, {perturbation!r}, {bool(dvl_dropout)}); give another --out")
+    _check_bundle(folder, policy, bool(records))
     todo = store.remaining(plan)
     jobs = [(policy, task, trial, perturbation, dvl_dropout) for task, trial in todo]
     bar = _bar(len(plan), len(plan) - len(todo), progress, f"eval {policy}")
+    store.errors = []
     if workers > 1 and len(jobs) > 1:
         with mp.get_context("spawn").Pool(workers) as pool:
             for result in pool.imap_unordered(_run_one_star, jobs):
                 _store(store, folder, result, bar)
     else:
         for job in jobs:
-            _store(store, folder, run_one(*job), bar)
+            _store(store, folder, _run_one_star(job), bar)
     if bar is not None:
         bar.close()
     return store
 
 
 def _store(store: RecordStore, folder: Path, result, bar) -> None:
+    if result[0] == "error":
+        _, job, message = result
+        store.errors.append(((job[1], job[2]), message))
+        if bar is not None:
+            bar.update(1)
+        return
     record, traj, commands, states = result
     _save_episode(folder, record, commands, states)
     store.append(record, traj)
@@ -113,10 +172,11 @@ def _bar(total: int, done: int, progress: bool, desc: str):
 
 
 def records_for(store: RecordStore, plan: list[tuple[str, int]], judge: str) -> list[TrialRecord]:
-    """The plan's records, re-scored by ``judge`` when it is not the official one."""
+    """The plan's records, judged from their saved trajectories by ``judge`` as the code has it now
+    (the official judge too: a run folder's records keep the verdicts of the judges they were run
+    with, and a judge that was corrected since, as the grasp's hold on 2026-12-24, re-scores them)."""
     keys = set(plan)
-    recs = store.rescore(judge) if judge != "official" else store.load()
-    return [r for r in recs if r.key in keys]
+    return [r for r in store.rescore(judge) if r.key in keys]
 
 
 def grasp_breakdown(store: RecordStore, records: list[TrialRecord]) -> dict[str, int]:
@@ -248,6 +308,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"aquawam eval: --out {exc}") from None
     recs = records_for(store, plan, args.judge)
     print(format_table(recs, args.policy))
+    for (task, trial), message in store.errors:
+        print(f"{task} #{trial}: not run to the end, not recorded ({message})")
     print(f"judge {args.judge}; records in {folder}")
     grasp = grasp_breakdown(store, recs) if any(r.family == "grasping" for r in recs) else None
     if grasp:
@@ -267,4 +329,7 @@ def run(args: argparse.Namespace) -> int:
             continue
         out = trace_plot(store, rec, folder / "plots" / trajectory_name(task, trial).replace(".npz", ".png"))
         print(f"wrote {out}")
+    if store.errors:
+        print(f"{len(store.errors)} trial(s) raised and are not in the table; run the same command again to retry them")
+        return 1
     return 0

@@ -97,3 +97,44 @@ def test_grasp_breakdown_sorts_every_grasp_trial(tmp_path):
     first = next(iter(grasp_attempts(store.trajectory(bad[0]))), None)
     want = "never_closed" if first is None else "outside_window" if not first["in_window"] else "not_held"
     assert b[want] == 1
+
+
+def test_a_learned_policys_run_folder_is_resumed_only_with_its_bundle(tmp_path, monkeypatch):
+    """The folder records the bundle's identity: resuming with AQUAWAM_BUNDLE pointing elsewhere
+    would have mixed two bundles' trials in one table."""
+    import shutil
+
+    from benchmarks import eval_tasks as E
+    from export.runtime_policy import DEFAULT_BUNDLE
+
+    plan = [("goto charge station", 0)]
+    monkeypatch.setattr(E, "_run_one_star", lambda job: pytest.fail("a trial was flown"))
+    E._check_bundle(tmp_path, "aquawam", False)  # as evaluate() does before the first trial
+    doc = json.loads((tmp_path / E.RUN_FILE).read_text())
+    assert doc["bundle"] == str(DEFAULT_BUNDLE) and len(doc["bundle_identity"]) == 64
+    other = tmp_path / "other-bundle"
+    shutil.copytree(DEFAULT_BUNDLE, other)
+    m = json.loads((other / "manifest.json").read_text())
+    m["trust"] = {**m["trust"], "kappa": m["trust"]["kappa"] + 1.0}  # another calibration: another bundle
+    (other / "manifest.json").write_text(json.dumps(m))
+    monkeypatch.setenv("AQUAWAM_BUNDLE", str(other))
+    with pytest.raises(E.RunFolderMismatchError, match="another bundle"):
+        evaluate("aquawam", plan, tmp_path, progress=False)
+    monkeypatch.delenv("AQUAWAM_BUNDLE")
+    E._check_bundle(tmp_path, "aquawam", True)  # the same bundle: accepted
+
+
+def test_a_trial_that_raises_is_reported_and_the_others_are_recorded(tmp_path, monkeypatch, capsys):
+    from benchmarks import eval_tasks as E
+
+    real = E.run_one
+
+    def flaky(policy, task, trial, *rest):
+        if trial == 0:
+            raise RuntimeError("physics diverged")
+        return real(policy, task, trial, *rest)
+
+    monkeypatch.setattr(E, "run_one", flaky)
+    store = evaluate("expert", [("goto charge station", 0), ("goto charge station", 1)], tmp_path, progress=False)
+    assert [r.key for r in store.load()] == [("goto charge station", 1)]
+    assert store.errors == [(("goto charge station", 0), "RuntimeError: physics diverged")]

@@ -178,8 +178,9 @@ YAW = 0.7
 
 
 def _grasp_traj(offset_heading_m=(0.0, 0.0, 0.0), close_at_s=10.0, lift_s=2.5, slip=False, reopen_at=None,
-                still=False, spec=PICK, obj0=OBJ):
-    """Gripper glides to (object − offset), closes at ``close_at_s``, then lifts at 0.1 m/s."""
+                still=False, spec=PICK, obj0=OBJ, drag=False):
+    """Gripper glides to (object − offset), closes at ``close_at_s``, then lifts at 0.1 m/s (drag:
+    moves sideways at 0.1 m/s instead, the object along the floor with it)."""
     off_w = heading_to_world(np.asarray(offset_heading_m, float), YAW)
     grip_close = obj0 - off_w
     t = np.arange(0.0, close_at_s + lift_s + 1e-9, DT)
@@ -194,9 +195,10 @@ def _grasp_traj(offset_heading_m=(0.0, 0.0, 0.0), close_at_s=10.0, lift_s=2.5, s
             grip[i] = start + (grip_close - start) * a
         else:
             lift = 0.0 if still else 0.1 * (ti - close_at_s)
-            grip[i] = grip_close + np.array([0.0, 0.0, -lift])
+            move = np.array([0.0, lift, 0.0]) if drag else np.array([0.0, 0.0, -lift])
+            grip[i] = grip_close + move
             if not slip:
-                obj[i] = obj0 + np.array([0.0, 0.0, -lift])
+                obj[i] = obj0 + move
             closed[i] = 0.0 if (reopen_at is not None and ti >= reopen_at) else 0.015
     hull = grip - heading_to_world(np.array([0.35, 0.0, 0.3]), YAW)
     return Trajectory(t, hull, np.full(n, YAW), closed, grip, obj)
@@ -228,6 +230,17 @@ def test_grasp_needs_a_hold_through_2_s_of_motion():
     assert not judge(PICK, _grasp_traj(still=True)).success         # no motion: nothing shown
     assert not judge(PICK, _grasp_traj(lift_s=HOLD_CHECK_S - 0.3)).success  # episode ends first
     assert judge(PICK, _grasp_traj(lift_s=HOLD_CHECK_S)).success
+
+
+def test_an_object_dragged_along_the_floor_is_not_held():
+    """Closed in the window, then gripper and object slide 20 cm sideways together: the gripper
+    travelled, but the object never left the floor (the judge measured any travel until 2026-12-24)."""
+    judge = J.get_judge("official")
+    v = judge(PICK, _grasp_traj(drag=True))
+    first = v.details["first"]
+    assert first["in_window"] and first["travel_m"] >= 0.05 and first["lift_m"] < 0.01
+    assert not first["held"] and not v.success
+    assert judge(PICK, _grasp_traj()).success  # the same closing, lifted
 
 
 def test_grasp_timeout_and_retries():

@@ -28,9 +28,12 @@ GRASP_LATERAL_M = 0.007
 GRASP_LONGITUDINAL_M = 0.03
 GRASP_VERTICAL_M = 0.03
 #: Held: over the 2 s after closing, the object stays within 2 cm of where it sat in the gripper,
-#: the gripper stays closed and moves at least 5 cm (so a resting object cannot pass as held).
+#: the gripper stays closed and moves at least 5 cm (so a resting object cannot pass as held), and
+#: the object rises at least 2 cm above where it was at the closing (the program lifts after a
+#: closing): one dragged along the floor is not held (it passed until 2026-12-24).
 HOLD_SLIP_M = 0.02
 HOLD_MIN_TRAVEL_M = 0.05
+HOLD_MIN_LIFT_M = 0.02
 #: Tracking: after 20 s of acquisition, ≥ 90 % of samples within 1.5 m of the standoff point.
 TRACK_TOLERANCE_M = 1.5
 TRACK_ACQUIRE_S = 20.0
@@ -157,11 +160,14 @@ def grasp_attempts(traj: Trajectory) -> list[dict]:
         w = (t >= t[i]) & (t <= t[i] + HOLD_CHECK_S + 1e-9)
         covered = t[-1] >= t[i] + HOLD_CHECK_S - 1e-9
         slip = float(np.max(np.linalg.norm(rel[w] - rel[i], axis=1)))
-        travel = float(np.max(np.linalg.norm(traj.gripper_position_ned_m[w] - traj.gripper_position_ned_m[i], axis=1)))
-        held = bool(covered and closed[w].all() and slip <= HOLD_SLIP_M and travel >= HOLD_MIN_TRAVEL_M)
+        grip, obj = np.asarray(traj.gripper_position_ned_m), np.asarray(traj.object_position_ned_m)
+        travel = float(np.max(np.linalg.norm(grip[w] - grip[i], axis=1)))
+        lift = float(np.max(obj[i, 2] - obj[w, 2]))  # NED: up is −z
+        held = bool(covered and closed[w].all() and slip <= HOLD_SLIP_M and travel >= HOLD_MIN_TRAVEL_M
+                    and lift >= HOLD_MIN_LIFT_M)
         out.append({"t_s": float(t[i]), "dx_m": float(dx), "dy_m": float(dy), "dz_m": float(dz),
                     "in_window": bool(in_window), "held": held, "slip_m": slip, "travel_m": travel,
-                    "success": bool(in_window and held)})
+                    "lift_m": lift, "success": bool(in_window and held)})
     return out
 
 

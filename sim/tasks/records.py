@@ -88,6 +88,8 @@ class RecordStore:
         self.folder = Path(folder)
         (self.folder / TRAJECTORY_DIR).mkdir(parents=True, exist_ok=True)
         self.path = self.folder / RECORDS_FILE
+        #: ((task, trial), message) of trials an evaluation could not run to the end (not recorded)
+        self.errors: list[tuple[tuple[str, int], str]] = []
 
     def load(self) -> list[TrialRecord]:
         """All records in file order. A malformed line raises: atomic writes never leave one."""
