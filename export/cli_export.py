@@ -50,7 +50,7 @@ def _run(args: argparse.Namespace) -> int:
     missing = [n for n in need if n not in models]
     if missing:
         raise SystemExit(f"aquawam export: {args.checkpoint} lacks {missing}; a bundle needs {need}")
-    episodes, recorded, trust = None, {}, None
+    episodes, recorded, est_recorded, trust = None, {}, None, None
     truth = extra.get("report", {}).get("truth_fingerprint")  # set when the token was taught the truth
     if args.data:
         try:
@@ -67,6 +67,9 @@ def _run(args: argparse.Namespace) -> int:
                                       "pass the episodes it was trained on")
         recorded = {S: make_windows(episodes.at_scale(S), stride=50) for S in (L.VEHICLE.dim, L.FULL.dim)
                     if S <= episodes.state_dim}
+        # the estimator's own: its masked (DVL) channels may be NaN, so recorded blind stretches are checked too
+        est_recorded = make_windows(episodes.at_scale(L.VEHICLE.dim), stride=50,
+                                    nan_ok=tuple(models["estimator"].config.masked))
         # the checkpoint's own held-out split (its training config), so no window it learned from is used
         held = held_out(episodes, extra.get("report", {}).get("config"))
         try:
@@ -79,7 +82,8 @@ def _run(args: argparse.Namespace) -> int:
         manifest = write_bundle(args.out, preds, models["estimator"], models["outcome"], amortized=amo,
                                 episodes=episodes, recorded=recorded, fp16=not args.no_fp16,
                                 n_candidates=args.n_candidates, seed=args.seed, fingerprint=fingerprint,
-                                truth_fingerprint=truth, inference_form=not args.paper_form, trust=trust)
+                                truth_fingerprint=truth, inference_form=not args.paper_form, trust=trust,
+                                estimator_recorded=est_recorded)
     except OSError as exc:  # a folder that cannot be written, a full disk: an older bundle there is kept whole
         raise SystemExit(f"aquawam export: --out {args.out}: {exc}") from None
     load_bundle(args.out)

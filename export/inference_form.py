@@ -115,7 +115,12 @@ class InferencePredictor(nn.Module):
         return torch.addmm(self.b1_res, token, self.w1_token)
 
     def rollout(self, state: torch.Tensor, actions: torch.Tensor, bias_res: torch.Tensor, B=None) -> torch.Tensor:
-        """The candidates' chain from the residual's bias (residual_bias); B: actions.shape[0]."""
+        """The candidates' chain from the residual's bias (residual_bias); state [1, S], shared by every
+        candidate (ValueError otherwise: a batch of states is models.Predictor's); B: actions.shape[0]."""
+        if not torch.jit.is_tracing() and (state.dim() != 2 or state.shape[0] != 1):
+            # not while tracing: the exported graph's state input is static [1, S] (bundle.io_contract)
+            raise ValueError(f"InferencePredictor takes one state [1, {self.state_dim}] shared by the candidates, "
+                             f"got shape {tuple(state.shape)}; a batch of states is models.Predictor's")
         B, k, S = actions.shape[0] if B is None else B, self.k, self.state_dim
         lo, hi = _THR.start, _THR.stop
         # Centred: the commands, the candidates' last-command channels, the present state.

@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import copy
 import json
+import logging
 import os
+import re
+import secrets
 import shutil
 import subprocess
 import tempfile
@@ -30,6 +33,8 @@ from export.inference_form import InferencePredictor
 from export.models import AmortizedPolicy, OutcomeHead, Predictor, VelocityEstimator
 
 OPSET = 20
+log = logging.getLogger(__name__)
+
 PARITY_TOL = 1e-4  #: max abs difference, fp32 graph vs torch, SI units
 FP16_TOL = 2e-2  #: max abs difference, fp16 graph vs fp32 torch, in units of delta_std
 
@@ -107,12 +112,23 @@ def _session(path: Path) -> ort.InferenceSession:
 
 
 def max_abs_error(path: Path, reference, feeds: dict[str, np.ndarray]) -> float:
-    """max |ONNX - torch| over every output, both run on ``feeds`` (float32 arrays)."""
+    """max |ONNX - torch| over every output, both run on ``feeds`` (float32 arrays); NaN when any
+    output differs by NaN (``_check`` refuses it). ParityError when the graph and ``reference`` give a
+    different number of outputs or an output of another shape."""
     got = _session(path).run(None, feeds)
     with torch.no_grad():
         want = reference(*(torch.from_numpy(v) for v in feeds.values()))
     want = want if isinstance(want, tuple) else (want,)
-    return max(float(np.max(np.abs(g - w.float().numpy()))) for g, w in zip(got, want))
+    if len(got) != len(want):
+        raise ParityError(f"{path.name}: the graph gives {len(got)} outputs, torch {len(want)}")
+    errs = []
+    for i, (g, w) in enumerate(zip(got, want)):
+        w = w.float().numpy()
+        if g.shape != w.shape:
+            raise ParityError(f"{path.name}: output {i} has shape {g.shape} in the graph, {w.shape} in torch")
+        errs.append(float(np.max(np.abs(g - w))) if g.size else 0.0)
+    # Python's max() keeps a NaN only when it comes first: a NaN in a later output would pass parity.
+    return float("nan") if any(np.isnan(errs)) else max(errs)
 
 
 def _random_history(model, n: int, S: int, rng) -> np.ndarray:
@@ -197,7 +213,7 @@ def export_estimator(model: VelocityEstimator, path: Path, *, recorded: Windows 
     _export(model, (torch.from_numpy(hist),), path, ["history"], ["velocity", "sigma"],
             {"history": {0: "B"}, "velocity": {0: "B"}, "sigma": {0: "B"}}, meta, opset)
     blind = _random_history(model, 5, L.VEHICLE.dim, rng)
-    blind[..., L.StateLayout.velocity] = np.nan  # the DVL is gone: the graph must not care
+    blind[..., list(model.config.masked)] = np.nan  # the DVL is gone (velocity, altitude): the graph must not care
     cases = [hist[:1], hist, blind]
     if recorded is not None and len(recorded):  # vehicle block + commands, from either scale
         h = _spread(recorded, 8, rng).history
@@ -272,17 +288,30 @@ def play_snippets(es: EpisodeSet, n: int, seed: int = 0, horizon: int = L.H) -> 
 
 
 def code_revision(root: str | Path | None = None) -> str:
-    """The commit the code was exported from, ``+dirty`` when tracked files differ from it (the bundle
-    then came from code no commit holds); "unknown" outside a git checkout."""
+    """The commit the code was exported from; ``+dirty`` when the working tree differs from it (a tracked
+    file changed, or an untracked Python file that .gitignore does not exclude: a new module not yet
+    added; untracked notes, plots or scratch data are not code),
+    so the bundle came from code no commit holds; ``+dirty?`` when git named the commit but could not
+    say whether the tree differs (an unexpected exit status, a timeout); "unknown" outside a checkout."""
     cwd = Path(root) if root is not None else Path(__file__).parent
     try:
         res = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=10)
-        if res.returncode != 0 or not res.stdout.strip():
-            return "unknown"
-        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=cwd, capture_output=True, timeout=30)
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-    return res.stdout.strip() + ("+dirty" if dirty.returncode == 1 else "")
+    head = res.stdout.strip()
+    if res.returncode != 0 or not head:
+        return "unknown"
+    try:
+        diff = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=cwd, capture_output=True, timeout=30)
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all", "--", "*.py"], cwd=cwd,
+                                capture_output=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return head + "+dirty?"
+    if diff.returncode == 1 or (status.returncode == 0 and status.stdout.strip()):
+        return head + "+dirty"
+    if diff.returncode != 0 or status.returncode != 0:  # 128: git failed, which says nothing about the tree
+        return head + "+dirty?"
+    return head
 
 
 def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimator: VelocityEstimator,
@@ -290,7 +319,7 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
                  episodes: EpisodeSet | None = None, recorded: dict[int, Windows] | None = None,
                  fp16: bool = True, n_candidates: int = 256, seed: int = 0, opset: int = OPSET,
                  fingerprint: str | None = None, inference_form: bool = True, trust: dict | None = None,
-                 truth_fingerprint: str | None = None) -> dict:
+                 truth_fingerprint: str | None = None, estimator_recorded: Windows | None = None) -> dict:
     """Write the bundle folder atomically (built beside it, then swapped in); returns the manifest.
 
     ``out_dir`` must be new or an existing bundle (``check_out_dir``); a failed export leaves the old
@@ -302,7 +331,12 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
     inference_form: the fp32 predictors in the inference form (export_predictor); trust: the trust
     statistic's calibration (export.trust_calibration), written as the manifest's ``trust``;
     truth_fingerprint: the recorded truth's (EpisodeSet.truth_fingerprint) when the token was taught
-    it, written as ``dataset_truth_fingerprint`` (the dataset fingerprint leaves those arrays out).
+    it, written as ``dataset_truth_fingerprint`` (the dataset fingerprint leaves those arrays out);
+    estimator_recorded: the estimator's recorded windows (default ``recorded[19]``), which may keep NaN
+    in its masked channels (make_windows's ``nan_ok``): blind stretches are checked too.
+
+    The bundle is built in a sibling ``.{name}.{pid}.{hex}`` folder, created as ``mkdir`` would under
+    the process umask; build folders that a killed export left behind are removed first.
     """
     if n_candidates < 1:  # checked before the graphs, which take the time
         raise ValueError(f"n_candidates must be ≥ 1, got {n_candidates}")
@@ -311,17 +345,24 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
     amortized = amortized or {}
     out_dir = check_out_dir(out_dir)
     recorded = recorded or {}
+    estimator_recorded = recorded.get(L.VEHICLE.dim) if estimator_recorded is None else estimator_recorded
     out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    _remove_stale_builds(out_dir)
+    _warn_aside(out_dir)
+    tmp = _build_dir(out_dir)
     files, parity = {}, {}
 
     def add(name: str, role: str, dim: int | None, dtype: str, err: float | None, op: int | None) -> None:
         files[name] = {"sha256": B.sha256_file(tmp / name), "role": role, "state_dim": dim, "opset": op, "dtype": dtype}
         if err is not None:
             fp16_graph = dtype == "float16"
+            if role == "estimator":
+                rec = estimator_recorded is not None
+            else:
+                rec = dim in recorded and role != "amortized_policy"
             parity[name] = {"max_error": err, "tolerance": FP16_TOL if fp16_graph else PARITY_TOL,
                             "unit": "offset std (delta_std), vs fp32 torch" if fp16_graph else "SI, vs torch",
-                            "inputs": "random + recorded" if (dim in recorded and role != "amortized_policy") else "random"}
+                            "inputs": "random + recorded" if rec else "random"}
 
     try:
         for S, model in sorted(predictors.items()):
@@ -336,7 +377,7 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
                 err = export_predictor(model, tmp / name, fp16=True, recorded=rec, opset=opset, seed=seed)
                 add(name, "predictor", S, "float16", err, opset)
         add("estimator.onnx", "estimator", L.VEHICLE.dim, "float32",
-            export_estimator(estimator, tmp / "estimator.onnx", recorded=recorded.get(L.VEHICLE.dim), opset=opset), opset)
+            export_estimator(estimator, tmp / "estimator.onnx", recorded=estimator_recorded, opset=opset), opset)
         add("outcome.onnx", "outcome", L.FULL.dim, "float32",
             export_outcome(outcome, tmp / "outcome.onnx", recorded=recorded.get(L.FULL.dim), opset=opset), opset)
         for S, head in sorted(amortized.items()):
@@ -377,6 +418,67 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
         if tmp.exists():
             shutil.rmtree(tmp)
     return manifest
+
+
+def _build_dir(out_dir: Path) -> Path:
+    """A new, empty sibling ``.{name}.{pid}.{hex}`` to build the bundle in. Made by ``os.mkdir``, so it
+    gets the mode any new folder gets under the process umask (tempfile.mkdtemp's is always 0700, and a
+    runtime running as another user could not read the bundle); the pid tells ``_remove_stale_builds``
+    whether its export still runs."""
+    for _ in range(100):
+        path = out_dir.parent / f".{out_dir.name}.{os.getpid()}.{secrets.token_hex(4)}"
+        try:
+            os.mkdir(path, 0o777)
+            return path
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no unused build folder name beside {out_dir}")
+
+
+def _remove_stale_builds(out_dir: Path) -> None:
+    """Delete the build folders a killed export of ``out_dir`` left behind: ``.{name}.{pid}.{hex}`` whose
+    process is gone, and the ``.{name}.XXXXXXXX`` of earlier versions (tempfile.mkdtemp's), unless they
+    hold a manifest (a finished bundle that missed its rename). The ``.{name}.old.*`` folders, where
+    ``_swap_in`` puts the previous bundle aside, are never touched: bundle.load_bundle's hint tells the
+    user to move one back."""
+    ours = re.compile(rf"\.{re.escape(out_dir.name)}\.(\d+)\.[0-9a-f]{{8}}")
+    legacy = re.compile(rf"\.{re.escape(out_dir.name)}\.[a-z0-9_]{{8}}")
+    for path in sorted(out_dir.parent.iterdir()):
+        m = ours.fullmatch(path.name)
+        if not (m or legacy.fullmatch(path.name)):  # never a ``.{name}.old.*``: "old" fits neither
+            continue
+        if path.is_symlink() or not path.is_dir() or (path / B.MANIFEST).exists() or (m and _alive(int(m[1]))):
+            continue
+        try:
+            shutil.rmtree(path)
+            log.info("removed %s, left behind by an export that did not finish", path)
+        except OSError as exc:
+            log.warning("could not remove %s, left behind by an export that did not finish: %s", path, exc)
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return False  # this process builds one bundle at a time: a folder of its pid is an earlier one's
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, OSError):
+        return True  # another user's process (or a pid we cannot ask about): leave its folder alone
+    return True
+
+
+def _warn_aside(out_dir: Path) -> None:
+    """An export killed between ``_swap_in``'s two renames leaves no ``out_dir`` and the previous bundle
+    in ``.{name}.old.*``: say so, since a new bundle is then written beside it (the old one is kept)."""
+    if out_dir.exists():
+        return
+    prefix = f".{out_dir.name}.old."
+    aside = sorted(p for p in out_dir.parent.iterdir() if p.name.startswith(prefix) and (p / B.MANIFEST).is_file())
+    if aside:
+        log.warning("%s is missing and an interrupted export left the previous bundle at %s; writing a new "
+                    "bundle to %s (the previous one is kept there: delete it once the new one serves)",
+                    out_dir, ", ".join(map(str, aside)), out_dir)
 
 
 def _fsync_dir(folder: Path) -> None:

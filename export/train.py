@@ -319,6 +319,16 @@ def load_checkpoint(path) -> tuple[dict[str, nn.Module], str, dict]:
         cfg = {k: tuple(v) if isinstance(v, list) else v for k, v in entry["config"].items()}
         m = cls(cfg_cls(**cfg))
         m.load_state_dict(entry["state"])
+        for buf, value in m.named_buffers():  # the normalisation: refused here, not later as parity "nan"
+            if "_std" not in buf and "_mean" not in buf:
+                continue
+            if not bool(torch.isfinite(value).all()):
+                raise CheckpointError(f"{path}: {name}'s normalisation {buf} is not finite at channels "
+                                      f"{torch.nonzero(~torch.isfinite(value)).flatten().tolist()}; retrain it")
+            if "_std" in buf and not bool((value > 0).all()):
+                raise CheckpointError(f"{path}: {name}'s normalisation {buf} must be > 0 everywhere, found "
+                                      f"{value[value <= 0].tolist()} at channels "
+                                      f"{torch.nonzero(value <= 0).flatten().tolist()}; retrain it")
         models[name] = m.eval()
     return models, blob["dataset_fingerprint"], blob["extra"]
 

@@ -210,7 +210,11 @@ def test_code_revision_names_the_commit_and_says_when_the_tree_differs(tmp_path)
     git("commit", "-q", "-m", "a")
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
     assert X.code_revision(tmp_path) == head
-    (tmp_path / "b.py").write_text("untracked, not part of the code\n")
+    (tmp_path / "notes.txt").write_text("untracked, not part of the code\n")
     assert X.code_revision(tmp_path) == head
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "b.py").write_text("y = 1  # a module not yet added: the bundle may come from it\n")
+    assert X.code_revision(tmp_path) == head + "+dirty"
+    (tmp_path / "pkg" / "b.py").unlink()
     (tmp_path / "a.py").write_text("x = 2\n")
     assert X.code_revision(tmp_path) == head + "+dirty"
