@@ -3,7 +3,8 @@ lost, and a two-sided sign test on those (are the runs different, or is it the s
 
     .venv/bin/python -m benchmarks.compare_runs runs/eval/A runs/eval/B [--before SECONDS]
 
-Only trials recorded in both runs count. ``--before S`` also counts, per run and family, the successes that ended
+Only trials recorded in both runs count, each judged from its saved trajectory by the official judge
+as the code has it now (as `aquawam eval`'s table is). ``--before S`` also counts, per run and family, the successes that ended
 within S seconds (e.g. 30: the grasps done before the DVL dropout protocol loses the lock).
 """
 
@@ -22,9 +23,13 @@ def sign_test(wins: int, losses: int) -> float:
     return 1.0 if n == 0 else min(1.0, 2.0 * sum(comb(n, i) for i in range(k + 1)) / 2 ** n)
 
 
-def compare(a: Path, b: Path, before_s: float | None = None) -> dict:
-    ra = {r.key: r for r in RecordStore(a).load()}
-    rb = {r.key: r for r in RecordStore(b).load()}
+def compare(a: Path, b: Path, before_s: float | None = None, rejudge: bool = True) -> dict:
+    """rejudge: judge each trial from its saved trajectory (default); False: the verdicts as recorded."""
+    def records(folder: Path) -> dict:
+        store = RecordStore(folder)
+        return {r.key: r for r in (store.rescore("official") if rejudge else store.load())}
+
+    ra, rb = records(a), records(b)
     keys = sorted(set(ra) & set(rb))
     families: dict[str, list[int]] = {}
     for k in keys:
@@ -48,11 +53,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("a", type=Path, help="an `aquawam eval --out` folder")
     p.add_argument("b", type=Path)
     p.add_argument("--before", type=float, default=None, help="also count successes ending within this many s")
+    p.add_argument("--as-recorded", action="store_true",
+                   help="the verdicts the runs recorded, not re-judged from their trajectories")
     a = p.parse_args(argv)
     for run in (a.a, a.b):
         if not (run / "records.jsonl").exists():
             raise SystemExit(f"{run}: no records.jsonl (not an `aquawam eval` run folder)")
-    r = compare(a.a, a.b, a.before)
+    r = compare(a.a, a.b, a.before, rejudge=not a.as_recorded)
     print(f"{r['trials']} trials in both runs")
     for f, c in r["families"].items():
         print(f"  {f:14s} {c['a']:4d} -> {c['b']:4d} of {c['n']}")

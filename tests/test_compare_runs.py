@@ -34,13 +34,26 @@ def test_compare_counts_only_shared_trials_and_who_won(tmp_path, capsys):
     a = _run(tmp_path / "a", [("pick x", 0, True, 20.0), ("pick x", 1, True, 50.0), ("goto y", 0, False, 90.0),
                               ("goto y", 1, True, 40.0)])
     b = _run(tmp_path / "b", [("pick x", 0, True, 25.0), ("pick x", 1, False, 180.0), ("goto y", 0, True, 60.0)])
-    r = compare(a, b, before_s=30.0)
+    r = compare(a, b, before_s=30.0, rejudge=False)  # these records have no trajectories
     assert r["trials"] == 3  # ("goto y", 1) is only in a
     assert r["families"]["grasping"] == {"a": 2, "b": 1, "n": 2}
     assert r["lost"] == [("pick x", 1)] and r["gained"] == [("goto y", 0)]
     assert r["sign_test_p"] == 1.0
     assert r["successes_before_s"]["grasping"] == {"a": 1, "b": 1}
-    assert main([str(a), str(b)]) == 0
+    assert main([str(a), str(b), "--as-recorded"]) == 0
     assert "lost   pick x #1" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="no records.jsonl"):
         main([str(a), str(tmp_path / "missing")])
+
+
+def test_compare_rejudges_saved_trajectories_by_default(tmp_path):
+    """A run's recorded verdict is its judge's of the time; the comparison judges as the code does now."""
+    from benchmarks.eval_tasks import evaluate
+
+    plan = [("goto charge station", 0)]
+    evaluate("expert", plan, tmp_path / "a", progress=False)
+    evaluate("expert", plan, tmp_path / "b", progress=False)
+    lines = (tmp_path / "b" / "records.jsonl").read_text().replace('"success": true', '"success": false')
+    (tmp_path / "b" / "records.jsonl").write_text(lines)  # as if an older judge had failed it
+    assert compare(tmp_path / "a", tmp_path / "b", rejudge=False)["lost"] == plan
+    assert compare(tmp_path / "a", tmp_path / "b")["lost"] == []
