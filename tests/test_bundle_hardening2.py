@@ -15,18 +15,8 @@ import pytest
 from aquawam_edge import bundle as B
 from aquawam_edge import layout as L
 from aquawam_edge.errors import BundleError, BundleMismatchError
-from tests.fakes.tiny_bundle import copy_bundle, read_manifest, write_manifest, write_tiny_bundle
-
-
-@pytest.fixture(scope="module")
-def tiny_bundle(tmp_path_factory) -> Path:
-    pytest.importorskip("torch")
-    return write_tiny_bundle(tmp_path_factory.mktemp("bundles") / "tiny")
-
-
-@pytest.fixture()
-def copy(tiny_bundle, tmp_path) -> Path:
-    return copy_bundle(tiny_bundle, tmp_path)
+from tests.fakes.tiny_bundle import read_manifest, write_manifest
+from tests.test_bundle_hardening import copy, tiny_bundle  # noqa: F401 — the same fixtures (pytest finds them by name)
 
 
 def _refused(path: Path) -> str:
