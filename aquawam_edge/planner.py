@@ -330,6 +330,11 @@ class Planner:
             self._dvl_age = age
             self._dvl_before = None
 
+    @property
+    def velocity_body_m_s(self) -> np.ndarray:
+        """(3,) the body velocity the last decision planned with: the DVL's, or blind the estimate v̂."""
+        return self._state[FULL.velocity].astype(np.float64)
+
     def forget_object(self) -> None:
         """Drop the anchored object (the task schema moved on); pulses resume when one is seen."""
         self._object_ned = None

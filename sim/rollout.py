@@ -58,6 +58,10 @@ def _run(env: AquaEnv, policy, spec: TrialSpec, record_images: bool) -> Episode:
     tcp_offset = v.rotation().T @ (info["truth"].tcp_position_ned_m - info["truth"].position_ned_m)
     program = TaskProgram(spec.subgoals, gripper_offset_body_m=tcp_offset)
     policy.reset(spec, env)
+    # A policy that navigates on its own estimate (export.runtime_policy: dead reckoning once the DVL
+    # is lost) moves the task program on where it believes it is; None from it, or a privileged
+    # policy, uses the truth. The judges always read the truth.
+    belief = getattr(policy, "believed_position", None)
     obj_name = object_name(spec)
     has_object = obj_name is not None
     rec: dict[str, list] = {k: [] for k in ("t", "pos", "yaw", "grip", "tcp", "obj", "state", "cmd", "dvl", "quat", "vel", "cur")}
@@ -74,9 +78,17 @@ def _run(env: AquaEnv, policy, spec: TrialSpec, record_images: bool) -> Episode:
             p, q = boat_pose(spec, t)
             v.data.mocap_pos[boat_mocap], v.data.mocap_quat[boat_mocap] = p, q
         obj_pos = truth.objects[obj_name][0] if has_object else None
-        step = program.update(truth.position_ned_m, truth.quat_wxyz, t,
-                              gripper_position_ned_m=truth.tcp_position_ned_m,
-                              object_position_ned_m=obj_pos,
+        pos, grip, obj_seen = truth.position_ned_m, truth.tcp_position_ned_m, obj_pos
+        believed = None if belief is None else belief(obs, info)
+        if believed is not None:  # the policy's own pose (blind): world targets are seen from it
+            shift = np.asarray(believed, np.float64) - truth.position_ned_m
+            pos, grip = truth.position_ned_m + shift, truth.tcp_position_ned_m + shift
+            if has_object:  # within the wrist camera's range the object is seen relative to the gripper
+                near = np.linalg.norm(obj_pos - truth.tcp_position_ned_m) <= layout.OBJECT_VISIBLE_M
+                obj_seen = obj_pos + shift if near else None  # else where the task put it
+        step = program.update(pos, truth.quat_wxyz, t,
+                              gripper_position_ned_m=grip,
+                              object_position_ned_m=obj_seen,
                               gripper_closed=gripper_cmd >= GRIPPER_CLOSED_THRESHOLD_M)
         if step.advanced:
             events.append((t, f"advance:{step.index}"))
