@@ -88,3 +88,37 @@ class DeadReckoner:
     def to_world(self, point_body_m: np.ndarray, roll: float, pitch: float, yaw: float) -> np.ndarray:
         """A body-frame point (3,) placed in NED at the dead-reckoned pose (3,): the inverse of reanchor."""
         return self.position_ned_m + rotation_world_from_body(roll, pitch, yaw) @ np.asarray(point_body_m, np.float64)
+
+
+class BlindPosition:
+    """Where the vehicle believes it is while its DVL is lost, for whatever moves on its position (the
+    task program): None while the DVL is valid (the position known with it then stands, a
+    DVL-aided navigation's); from the loss on, the last such position dead-reckoned at each step
+    from the body velocity the planner plans with (blind, the estimate v̂) turned by the attitude,
+    the depth from the pressure sensor. A step that starts blind with no position ever known
+    starts from the one given then."""
+
+    def __init__(self) -> None:
+        self.fix: np.ndarray | None = None  # the last position known with the DVL
+        self.position: np.ndarray | None = None  # the believed one while blind
+
+    def step(self, dvl_valid: bool, known_position_ned_m, velocity_body_m_s, roll: float, pitch: float,
+             yaw: float, depth_m: float, dt_s: float) -> np.ndarray | None:
+        known = np.asarray(known_position_ned_m, np.float64)
+        if dvl_valid:
+            if np.all(np.isfinite(known)):
+                self.fix = known.copy()
+            self.position = None
+            return None
+        if self.position is None:
+            start = self.fix if self.fix is not None else known
+            if not np.all(np.isfinite(start)):
+                return None
+            self.position = np.array(start, np.float64)
+        else:
+            v = rotation_world_from_body(roll, pitch, yaw) @ np.asarray(velocity_body_m_s, np.float64)
+            if np.all(np.isfinite(v)):
+                self.position[:2] += v[:2] * min(max(float(dt_s), 0.0), 1.0)
+        if np.isfinite(depth_m):
+            self.position[2] = float(depth_m)
+        return self.position.copy()

@@ -25,6 +25,7 @@ import numpy as np
 from aquawam_edge import layout
 from aquawam_edge.atomic import atomic_write_text, json_finite
 from aquawam_edge.budgets import Health, LatencyMonitor
+from aquawam_edge.deadreckon import BlindPosition
 from aquawam_edge.cli_args import count, file_under, host_port, positive_float, positive_int, seconds
 from aquawam_edge.errors import AquawamError
 from aquawam_edge.feed import ProgramFeed, goal_key, release
@@ -199,7 +200,9 @@ class ProgramSource(_PlannerSource):
     Every tick, on the command loop (``observe_tick``, cheap): the full state from the companion's
     telemetry (encoders; without a fresh sample the arm is taken at its ready pose, as
     :func:`pad_to_full` does), the history row, and the program updated from the companion's own
-    pose: LOCAL_POSITION_NED and ATTITUDE, the gripper point at ``gripper_in_body_m`` (the
+    pose: LOCAL_POSITION_NED and ATTITUDE (while the DVL is lost, the position dead-reckoned from
+    the last one known with it, ``deadreckon.BlindPosition``, as in process: the autopilot's EKF
+    position without its DVL is not trusted), the gripper point at ``gripper_in_body_m`` (the
     planner's ready-pose lever), the object's centre from the wire's object pose in the gripper
     frame (``R_bg`` of the planner's pulse score), "closed" from the gripper command last sent. A
     new program goal asks the bridge for a decision at once. Without a position or attitude the
@@ -223,6 +226,9 @@ class ProgramSource(_PlannerSource):
         self.step = None  #: the program's latest step
         self.advances: list[tuple[float, int]] = []
         self.holds = 0  #: ticks the program held its step for want of a pose
+        self._blind = BlindPosition()  # the pose the program moves on while the DVL is lost
+        self._v_plan = np.zeros(3)  # the body velocity the last decision planned with (its thread sets it)
+        self._last_t: float | None = None
 
     @property
     def done(self) -> bool:
@@ -244,6 +250,11 @@ class ProgramSource(_PlannerSource):
         self.feed.observe(state, applied_command=st.last_command)
         att = np.asarray(st.attitude_rad, np.float64)
         pos = np.asarray(st.position_ned_m, np.float64)
+        if np.all(np.isfinite(att)):  # blind: the pose dead-reckoned from the last one known with the DVL
+            dt = 0.0 if self._last_t is None else st.t_s - self._last_t
+            believed = self._blind.step(st.dvl_valid, pos, self._v_plan, *att, st.depth_m, dt)
+            pos = pos if believed is None else believed
+        self._last_t = st.t_s
         if np.all(np.isfinite(att)) and np.all(np.isfinite(pos)):
             q = quat_from_rpy(att)
             r = self._rotation(q)
@@ -278,6 +289,7 @@ class ProgramSource(_PlannerSource):
             hold[:, layout.JOINT_TARGETS] = last[layout.JOINT_TARGETS]
             return Plan(release(hold, step))
         d = self.feed.decide(step, obs)
+        self._v_plan = self.planner.velocity_body_m_s  # a new array: the command loop reads it whole
         return self._plan(d, release(d.commands, step), started, then=release(d.plan[layout.K:], step))
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from aquawam_edge import layout
 from aquawam_edge.bundle import load_bundle
-from aquawam_edge.deadreckon import rotation_world_from_body
+from aquawam_edge.deadreckon import BlindPosition
 from aquawam_edge.feed import ProgramFeed
 from aquawam_edge.imagination import networks_from_bundle
 from aquawam_edge.planner import PlannerConfig
@@ -63,8 +63,7 @@ class RuntimePolicy:
         config = replace(self.base_config, score=replace(self.base_config.score, v_max_m_s=first.rule.v_max_m_s))
         self.planner = nets.amortized_planner(config) if self.amortized else nets.planner(config)
         self.feed = ProgramFeed(self.planner, has_object=env.layout.has_arm)
-        self._fix: np.ndarray | None = None  # the last position known with the DVL (believed_position)
-        self._believed: np.ndarray | None = None
+        self._blind = BlindPosition()  # believed_position's dead reckoning once the DVL is lost
 
     @property
     def decisions(self) -> list:
@@ -90,16 +89,7 @@ class RuntimePolicy:
         object's pose stands for the cameras'), and once it is lost the pose dead-reckoned from the
         last one known: the velocity each decision planned with (blind, the estimate v̂) turned by
         the IMU's attitude, the depth from the pressure sensor (paper §3.5, Algorithm 1)."""
-        truth = info["truth"]
-        if bool(obs["dvl_valid"][0]):
-            self._fix = np.array(truth.position_ned_m, np.float64)
-            self._believed = None
-            return None
-        if self._believed is None:  # the DVL just went: from the last position known with it
-            self._believed = np.array(truth.position_ned_m if self._fix is None else self._fix, np.float64)
-        else:
-            roll, pitch, yaw = rpy_from_quat(info["sensors"].imu.attitude_wxyz)
-            v = rotation_world_from_body(roll, pitch, yaw) @ self.planner.velocity_body_m_s
-            self._believed[:2] += v[:2] * layout.DT_S
-        self._believed[2] = float(obs["state"][layout.FULL.depth])
-        return self._believed.copy()
+        roll, pitch, yaw = rpy_from_quat(info["sensors"].imu.attitude_wxyz)
+        return self._blind.step(bool(obs["dvl_valid"][0]), info["truth"].position_ned_m,
+                                self.planner.velocity_body_m_s, roll, pitch, yaw,
+                                float(obs["state"][layout.FULL.depth]), layout.DT_S)

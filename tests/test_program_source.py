@@ -51,7 +51,7 @@ def _state(t_s: float, position=(0.0, 0.0, 7.0), yaw: float = 0.3, gripper: floa
     return VehicleState(
         t_s=t_s, armed=True, mode="MANUAL", vehicle_age_s=0.1, attitude_rad=(0.0, 0.0, yaw),
         angular_rate_rad_s=(0.0, 0.0, 0.0), accel_body_m_s2=(0.0, 0.0, -9.81), depth_m=position[2], altitude_m=1.0,
-        velocity_body_m_s=(0.0, 0.0, 0.0), dvl_valid=True, position_ned_m=tuple(position),
+        velocity_body_m_s=(0.0, 0.0, 0.0), dvl_valid=kw.pop("dvl_valid", True), position_ned_m=tuple(position),
         velocity_ned_m_s=(0.0, 0.0, 0.0), last_command=cmd, joint_position=layout.READY_POSE,
         joint_velocity=(0.0,) * 5, object_position_gripper_m=nan3 if obj is None else tuple(obj[:3]),
         object_rotvec_gripper_rad=nan3 if obj is None else tuple(obj[3:]), **kw)
@@ -261,3 +261,20 @@ def test_the_shipped_bundle_completes_a_grasp_over_the_wire_in_lockstep():
     assert out["done"] and out["advances"] and out["success"], out
     assert out["sync_misses"] == 0 and out["events"]["grasp_closures"] >= 1 and out["replans"] >= 1
     assert out["thrust_error"] < 0.0013  # the planner's thrust reached the physics to the µs
+
+
+def test_blind_the_program_moves_on_the_dead_reckoned_pose_not_the_autopilots():
+    """While the DVL is lost the autopilot's LOCAL_POSITION_NED is not trusted (an EKF without its
+    DVL drifts, the SITL's does not): the program's pose is the last one known with the DVL,
+    dead-reckoned with the velocity the planner planned with (as in process, sim.rollout)."""
+    src = _source()
+    _decide(src, _state(0.0, position=(0.0, 0.0, 7.0)))
+    src._v_plan = np.array([0.5, 0.0, 0.0])  # as if the last decision planned at 0.5 m/s forward
+    seen = []
+    for k, east in enumerate((3.0, 6.0, 9.0)):  # the autopilot says the hull jumped east each tick
+        note = src.observe_tick(_state(0.1 * (k + 1), position=(0.0, east, 7.0), yaw=0.0, dvl_valid=False))
+        seen.append(np.array(note.context[0].displacement_ned_m))
+    with_dvl = src.observe_tick(_state(0.5, position=(0.0, 0.0, 7.0), yaw=0.0))
+    # blind: from the fix at the origin, 0.05 m north per 0.1 s, never the autopilot's 3-9 m east
+    np.testing.assert_allclose(seen[1] - seen[2], (0.05, 0.0, 0.0), atol=1e-6)
+    np.testing.assert_allclose(seen[0] - np.array(with_dvl.context[0].displacement_ned_m), (0.0, 0.0, 0.0), atol=1e-6)

@@ -59,8 +59,10 @@ def test_the_runtime_dead_reckons_from_the_last_fix_once_the_dvl_is_lost():
     """export.runtime_policy.RuntimePolicy.believed_position, on a stub planner and sensors."""
     from export.runtime_policy import RuntimePolicy
 
+    from aquawam_edge.deadreckon import BlindPosition
+
     pol = RuntimePolicy.__new__(RuntimePolicy)
-    pol._fix = pol._believed = None
+    pol._blind = BlindPosition()
     pol.planner = SimpleNamespace(velocity_body_m_s=np.array([0.2, 0.0, 0.0]))
     yaw_east = np.array([np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)])  # w x y z: yaw +90°, nose east
     state = np.zeros(layout.FULL.dim, np.float32)
