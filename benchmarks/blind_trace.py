@@ -1,0 +1,74 @@
+"""One trial under the DVL dropout protocol, traced from the loss on: how far the pose the runtime
+dead-reckons (``aquawam_edge.deadreckon.BlindPosition``, what the task program moves on) is from
+the truth, and the body velocity the planner planned with (blind, the estimator's v̂) beside the
+true one.
+
+    .venv/bin/python -m benchmarks.blind_trace "goto charge station" 0 [--lines 12] [--json PATH]
+
+Prints evenly spaced lines from the loss to the end, then the verdict, the final position error and
+the mean |v_true − v_plan| per body axis (the velocity error that the position error integrates).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+
+def trace(task: str, trial: int) -> dict:
+    import benchmarks.runtime_policy  # noqa: F401 — registers the learned policies
+    from export.runtime_policy import RuntimePolicy
+    from sim.rollout import run_trial
+    from sim.tasks.judges import get_judge
+    from sim.tasks.worlds import trial_spec
+
+    rows: list[tuple] = []
+
+    class Traced(RuntimePolicy):
+        def believed_position(self, obs, info):
+            believed = super().believed_position(obs, info)
+            if believed is not None:
+                t = info["truth"]
+                rows.append((t.time_s, *(believed - t.position_ned_m), *t.velocity_body_m_s,
+                             *self.planner.velocity_body_m_s))
+            return believed
+
+    spec = trial_spec(task, trial, "none", True)
+    ep = run_trial(Traced(), spec)
+    verdict = get_judge("official")(spec, ep.trajectory)
+    a = np.array(rows, np.float64).reshape(-1, 10)
+    return {"task": task, "trial": trial, "success": bool(verdict.success), "details": verdict.details,
+            "t_s": a[:, 0].tolist(), "position_error_m": np.hypot(a[:, 1], a[:, 2]).tolist(),
+            "velocity_true_m_s": a[:, 4:7].tolist(), "velocity_plan_m_s": a[:, 7:10].tolist()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.blind_trace", description=__doc__.splitlines()[0])
+    p.add_argument("task")
+    p.add_argument("trial", type=int)
+    p.add_argument("--lines", type=int, default=12)
+    p.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+    if a.trial < 0 or a.lines < 1:
+        raise SystemExit("blind_trace: trial must be >= 0 and --lines >= 1")
+    r = trace(a.task, a.trial)
+    t, err = np.array(r["t_s"]), np.array(r["position_error_m"])
+    vt, vp = np.array(r["velocity_true_m_s"]).reshape(-1, 3), np.array(r["velocity_plan_m_s"]).reshape(-1, 3)
+    if not len(t):
+        print(f"{a.task} #{a.trial}: the DVL was never lost in this trial")
+        return 0
+    for i in np.unique(np.linspace(0, len(t) - 1, a.lines).round().astype(int)):
+        print(f"t {t[i]:6.1f} s  position error {err[i]:6.2f} m  v_true ({vt[i, 0]:+.3f}, {vt[i, 1]:+.3f}) "
+              f"v_plan ({vp[i, 0]:+.3f}, {vp[i, 1]:+.3f}) m/s")
+    print(f"{a.task} #{a.trial}: {'success' if r['success'] else 'failure'}; position error at the end "
+          f"{err[-1]:.2f} m; mean |v_true - v_plan| (x, y, z) {np.abs(vt - vp).mean(axis=0).round(3).tolist()} m/s")
+    if a.json:
+        with open(a.json, "w", encoding="utf-8") as f:
+            json.dump(r, f)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
