@@ -25,8 +25,8 @@ import numpy as np
 from aquawam_edge import layout
 from aquawam_edge.atomic import atomic_write_text, json_finite
 from aquawam_edge.budgets import Health, LatencyMonitor
-from aquawam_edge.deadreckon import BlindPosition
 from aquawam_edge.cli_args import count, file_under, host_port, positive_float, positive_int, seconds
+from aquawam_edge.deadreckon import BlindPosition
 from aquawam_edge.errors import AquawamError
 from aquawam_edge.feed import ProgramFeed, goal_key, release
 from aquawam_edge.planner import Observation, Planner, PlannerConfig
