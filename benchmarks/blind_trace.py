@@ -3,7 +3,11 @@ dead-reckons (``aquawam_edge.deadreckon.BlindPosition``, what the task program m
 the truth, and the body velocity the planner planned with (blind, the estimator's v̂) beside the
 true one.
 
-    .venv/bin/python -m benchmarks.blind_trace "goto charge station" 0 [--lines 12] [--json PATH]
+    .venv/bin/python -m benchmarks.blind_trace "goto charge station" 0 [--truth-program] [--lines 12] [--json PATH]
+
+``--truth-program`` moves the task program on the true position, as every dropout run before
+2026-12-24 did (the dead-reckoned pose is still computed and traced): it tells an estimate that is
+wrong in any blind loop from one made wrong by where the dead-reckoned goal sends the hull.
 
 Prints evenly spaced lines from the loss to the end, then the verdict, the final position error and
 the mean |v_true − v_plan| per body axis (the velocity error that the position error integrates).
@@ -17,7 +21,7 @@ import json
 import numpy as np
 
 
-def trace(task: str, trial: int) -> dict:
+def trace(task: str, trial: int, truth_program: bool = False) -> dict:
     import benchmarks.runtime_policy  # noqa: F401 — registers the learned policies
     from export.runtime_policy import RuntimePolicy
     from sim.rollout import run_trial
@@ -33,7 +37,7 @@ def trace(task: str, trial: int) -> dict:
                 t = info["truth"]
                 rows.append((t.time_s, *(believed - t.position_ned_m), *t.velocity_body_m_s,
                              *self.planner.velocity_body_m_s))
-            return believed
+            return None if truth_program else believed
 
     spec = trial_spec(task, trial, "none", True)
     ep = run_trial(Traced(), spec)
@@ -48,12 +52,13 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.blind_trace", description=__doc__.splitlines()[0])
     p.add_argument("task")
     p.add_argument("trial", type=int)
+    p.add_argument("--truth-program", action="store_true", help="the program on the true position (as before 2026-12-24)")
     p.add_argument("--lines", type=int, default=12)
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     if a.trial < 0 or a.lines < 1:
         raise SystemExit("blind_trace: trial must be >= 0 and --lines >= 1")
-    r = trace(a.task, a.trial)
+    r = trace(a.task, a.trial, a.truth_program)
     t, err = np.array(r["t_s"]), np.array(r["position_error_m"])
     vt, vp = np.array(r["velocity_true_m_s"]).reshape(-1, 3), np.array(r["velocity_plan_m_s"]).reshape(-1, 3)
     if not len(t):
