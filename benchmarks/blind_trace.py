@@ -10,7 +10,8 @@ true one.
 wrong in any blind loop from one made wrong by where the dead-reckoned goal sends the hull.
 
 Prints evenly spaced lines from the loss to the end, then the verdict, the final position error and
-the mean |v_true − v_plan| per body axis (the velocity error that the position error integrates).
+the mean |v_true − v_plan| per body axis (the velocity error that the position error integrates),
+and how much of that error the water's current (in the body frame) accounts for.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ def trace(task: str, trial: int, truth_program: bool = False) -> dict:
     import benchmarks.runtime_policy  # noqa: F401 — registers the learned policies
     from export.runtime_policy import RuntimePolicy
     from sim.rollout import run_trial
+    from sim.tasks.geometry import quat_to_matrix
     from sim.tasks.judges import get_judge
     from sim.tasks.worlds import trial_spec
 
@@ -35,17 +37,19 @@ def trace(task: str, trial: int, truth_program: bool = False) -> dict:
             believed = super().believed_position(obs, info)
             if believed is not None:
                 t = info["truth"]
+                current_body = quat_to_matrix(t.quat_wxyz).T @ np.asarray(t.current_world_m_s, np.float64)
                 rows.append((t.time_s, *(believed - t.position_ned_m), *t.velocity_body_m_s,
-                             *self.planner.velocity_body_m_s))
+                             *self.planner.velocity_body_m_s, *current_body))
             return None if truth_program else believed
 
     spec = trial_spec(task, trial, "none", True)
     ep = run_trial(Traced(), spec)
     verdict = get_judge("official")(spec, ep.trajectory)
-    a = np.array(rows, np.float64).reshape(-1, 10)
+    a = np.array(rows, np.float64).reshape(-1, 13)
     return {"task": task, "trial": trial, "success": bool(verdict.success), "details": verdict.details,
             "t_s": a[:, 0].tolist(), "position_error_m": np.hypot(a[:, 1], a[:, 2]).tolist(),
-            "velocity_true_m_s": a[:, 4:7].tolist(), "velocity_plan_m_s": a[:, 7:10].tolist()}
+            "velocity_true_m_s": a[:, 4:7].tolist(), "velocity_plan_m_s": a[:, 7:10].tolist(),
+            "current_body_m_s": a[:, 10:13].tolist()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -69,6 +73,12 @@ def main(argv: list[str] | None = None) -> int:
               f"v_plan ({vp[i, 0]:+.3f}, {vp[i, 1]:+.3f}) m/s")
     print(f"{a.task} #{a.trial}: {'success' if r['success'] else 'failure'}; position error at the end "
           f"{err[-1]:.2f} m; mean |v_true - v_plan| (x, y, z) {np.abs(vt - vp).mean(axis=0).round(3).tolist()} m/s")
+    e, c = vt - vp, np.array(r["current_body_m_s"]).reshape(-1, 3)
+    corr = [float(np.corrcoef(e[:, i], c[:, i])[0, 1]) if np.std(c[:, i]) > 0 and np.std(e[:, i]) > 0 else float("nan")
+            for i in range(3)]
+    print(f"the water's current in the body frame: mean {c.mean(axis=0).round(3).tolist()} m/s; the velocity "
+          f"error's correlation with it {np.round(corr, 2).tolist()}; RMS error {np.sqrt((e ** 2).mean(axis=0)).round(3).tolist()}"
+          f", less the current {np.sqrt(((e - c) ** 2).mean(axis=0)).round(3).tolist()} m/s")
     if a.json:
         with open(a.json, "w", encoding="utf-8") as f:
             json.dump(r, f)
