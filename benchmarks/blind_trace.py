@@ -22,7 +22,8 @@ import json
 import numpy as np
 
 
-def trace(task: str, trial: int, truth_program: bool = False) -> dict:
+def trace(task: str, trial: int, truth_program: bool = False, episode_s: float | None = None) -> dict:
+    """The trace as plain data (``episode_s``: end the trial sooner, for a quick look)."""
     import benchmarks.runtime_policy  # noqa: F401 — registers the learned policies
     from export.runtime_policy import RuntimePolicy
     from sim.rollout import run_trial
@@ -43,6 +44,10 @@ def trace(task: str, trial: int, truth_program: bool = False) -> dict:
             return None if truth_program else believed
 
     spec = trial_spec(task, trial, "none", True)
+    if episode_s is not None:
+        from dataclasses import replace
+
+        spec = replace(spec, episode_s=float(episode_s))
     ep = run_trial(Traced(), spec)
     verdict = get_judge("official")(spec, ep.trajectory)
     a = np.array(rows, np.float64).reshape(-1, 13)
