@@ -31,20 +31,23 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO], object], binary:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
-    _fsync_folder(path.parent)
+    fsync_folder(path.parent, strict=False)
 
 
-def _fsync_folder(folder: Path) -> None:
-    """Make a rename in ``folder`` durable; a filesystem or platform that cannot open or sync a
-    folder (Windows, some network mounts) keeps the rename it has, as before."""
+def fsync_folder(folder: str | os.PathLike, strict: bool = True) -> None:
+    """Make the renames in ``folder`` durable. strict=False: a filesystem or platform that cannot open
+    or sync a folder (Windows, some network mounts) keeps the rename it has, without an error."""
     try:
         fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
     except OSError:
+        if strict:
+            raise
         return
     try:
         os.fsync(fd)
     except OSError:
-        pass
+        if strict:
+            raise
     finally:
         os.close(fd)
 

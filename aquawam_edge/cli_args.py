@@ -74,3 +74,14 @@ def file_under(path: str | Path) -> Path | None:
     """The first folder of ``path`` that exists as a file, or None: nothing can be written there,
     so an output path is refused before the work that would write it."""
     return next((p for p in Path(path).parents if p.exists() and not p.is_dir()), None)
+
+
+def unwritable_file(path: str | Path) -> bool:
+    """An output file path that cannot be written: a folder is there, or a file is above it."""
+    return Path(path).is_dir() or file_under(path) is not None
+
+
+def unmakeable_folder(path: str | Path) -> bool:
+    """An output folder that cannot be made or written into: a file is there, or above it."""
+    p = Path(path)
+    return p.exists() and not p.is_dir() or file_under(p) is not None

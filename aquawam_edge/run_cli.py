@@ -25,7 +25,7 @@ import numpy as np
 from aquawam_edge import layout
 from aquawam_edge.atomic import atomic_write_text, json_finite
 from aquawam_edge.budgets import Health, LatencyMonitor
-from aquawam_edge.cli_args import count, file_under, host_port, positive_float, positive_int, seconds
+from aquawam_edge.cli_args import count, host_port, positive_float, positive_int, seconds, unwritable_file
 from aquawam_edge.deadreckon import BlindPosition
 from aquawam_edge.errors import AquawamError
 from aquawam_edge.feed import ProgramFeed, goal_key, release
@@ -396,7 +396,7 @@ def run(args: argparse.Namespace) -> int:
         depth = DepthCalibration(args.surface_pressure_hpa, args.water_density)
     except ValueError as exc:
         raise SystemExit(f"aquawam run: {exc}") from None
-    if args.json is not None and (args.json.is_dir() or file_under(args.json)):
+    if args.json is not None and unwritable_file(args.json):
         raise SystemExit(f"aquawam run: --json {args.json}: not a file path that can be written")  # before flying
     try:  # what an operator can get wrong: the bundle, the task, the key, the vehicle's address
         if args.task is not None:

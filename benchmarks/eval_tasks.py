@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from aquawam_edge.atomic import atomic_write, atomic_write_text
-from aquawam_edge.cli_args import file_under, positive_int
+from aquawam_edge.cli_args import positive_int, unmakeable_folder, unwritable_file
 from sim.tasks.judges import JUDGES, get_judge, grasp_attempts
 from sim.tasks.metrics import format_table, summary
 from sim.tasks.records import RecordStore, TrialRecord, make_record, trajectory_name
@@ -61,25 +61,19 @@ class RunFolderMismatchError(ValueError):
     """A run folder whose records are another policy's, perturbation's, DVL protocol's or bundle's."""
 
 
-def policy_bundle(policy: str) -> str | None:
-    """The bundle a learned policy flies (AQUAWAM_BUNDLE, else its default), None for the others."""
-    if not policy.startswith("aquawam"):
-        return None
-    from benchmarks.runtime_policy import DEFAULT_BUNDLE, ablation_bundle
-
-    return str(os.environ.get("AQUAWAM_BUNDLE") or DEFAULT_BUNDLE) if policy == "aquawam" \
-        else ablation_bundle(policy.removeprefix("aquawam-"))
-
-
 def _check_bundle(folder: Path, policy: str, has_records: bool) -> None:
     """A learned policy's run folder records its bundle's identity (export.collect.bundle_identity:
     the manifest less provenance) and is resumed only with the same bundle: trials of two bundles
     in one table would be no one's. A folder from before this record (2026-12-24) is taken as it
     is, and records the bundle from then on."""
+    if not policy.startswith("aquawam"):
+        return
+    from benchmarks.runtime_policy import policy_bundle
+    from export.collect import bundle_identity
+
     bundle = policy_bundle(policy)
     if bundle is None:
         return
-    from export.collect import bundle_identity
 
     try:
         identity = bundle_identity(bundle)
@@ -135,7 +129,6 @@ def evaluate(policy: str, plan: list[tuple[str, int]], folder: Path, perturbatio
     todo = store.remaining(plan)
     jobs = [(policy, task, trial, perturbation, dvl_dropout) for task, trial in todo]
     bar = _bar(len(plan), len(plan) - len(todo), progress, f"eval {policy}")
-    store.errors = []
     if workers > 1 and len(jobs) > 1:
         with mp.get_context("spawn").Pool(workers) as pool:
             for result in pool.imap_unordered(_run_one_star, jobs):
@@ -291,9 +284,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_policy(args.policy)  # bad input stops here: no run folder is made, no trial is run
-    if args.json is not None and (args.json.is_dir() or file_under(args.json)):
+    if args.json is not None and unwritable_file(args.json):
         raise SystemExit(f"aquawam eval: --json {args.json}: not a file path that can be written")
-    if args.out is not None and (args.out.exists() and not args.out.is_dir() or file_under(args.out)):
+    if args.out is not None and unmakeable_folder(args.out):
         raise SystemExit(f"aquawam eval: --out {args.out}: not a folder that can be made")
     plan, skipped = plan_trials(list(args.tasks), args.trials, args.perturb)
     if skipped:

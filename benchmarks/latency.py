@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from aquawam_edge.atomic import atomic_write_text
-from aquawam_edge.cli_args import count, file_under, nonnegative_float, positive_int
+from aquawam_edge.cli_args import count, nonnegative_float, positive_int, unwritable_file
 from aquawam_edge.layout import (COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, FULL, HISTORY, READY_POSE, VEHICLE, H, K,
                                  neutral_command)
 from benchmarks.machine import machine_info, matmul_peak_gflops, predictor_flops
@@ -493,7 +493,7 @@ def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from aquawam_edge.errors import AquawamError
 
-    if args.json is not None and (args.json.is_dir() or file_under(args.json)):  # before minutes of timing
+    if args.json is not None and unwritable_file(args.json):  # before minutes of timing
         raise SystemExit(f"aquawam bench: --json {args.json}: not a file path that can be written")
     if args.guard and args.no_torch:
         raise SystemExit("aquawam bench: --guard compares with torch eager; it cannot be used with --no-torch")

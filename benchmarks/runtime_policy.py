@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 
-from export.runtime_policy import DEFAULT_BUNDLE, ROOT, RuntimePolicy, _networks  # noqa: F401
+from export.runtime_policy import DEFAULT_BUNDLE, ROOT, RuntimePolicy, _networks, default_bundle  # noqa: F401
 from sim.policies import register
 
 ABLATIONS = ("noplay", "notoken", "amortized")
@@ -19,6 +19,14 @@ ABLATIONS = ("noplay", "notoken", "amortized")
 def ablation_bundle(variant: str) -> str:
     """The bundle ``aquawam-<variant>`` flies: AQUAWAM_BUNDLE, else models/aquawam-v1-<variant>."""
     return os.environ.get("AQUAWAM_BUNDLE") or str(ROOT / "models" / f"aquawam-v1-{variant}")
+
+
+def policy_bundle(policy: str) -> str | None:
+    """The bundle a registered learned policy flies (the one its RuntimePolicy loads), None for the others."""
+    if policy == "aquawam":
+        return default_bundle()
+    variant = policy.removeprefix("aquawam-")
+    return ablation_bundle(variant) if policy.startswith("aquawam-") and variant in ABLATIONS else None
 
 
 register("aquawam", RuntimePolicy)

@@ -10,7 +10,8 @@ import torch
 
 from aquawam_edge import layout as L
 from aquawam_edge.atomic import atomic_write_text, json_finite
-from aquawam_edge.cli_args import count, file_under, fraction, nonnegative_float, positive_float, positive_int
+from aquawam_edge.cli_args import (count, fraction, nonnegative_float, positive_float, positive_int, unmakeable_folder,
+                                   unwritable_file)
 from aquawam_edge.errors import AquawamError
 from export.dataset import EpisodeSet
 from export.train import TrainConfig, save_checkpoint, train_all
@@ -70,9 +71,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:  # TrainConfig's own checks, for callers that build args by hand
         raise SystemExit(f"aquawam train: {exc}") from None
     # where the results go, and everything that can be wrong with the data, before the first step is trained
-    if args.out.exists() and not args.out.is_dir() or file_under(args.out):
+    if unmakeable_folder(args.out):
         raise SystemExit(f"aquawam train: --out {args.out}: not a folder that can be written (a file is in the way)")
-    if args.report is not None and (args.report.is_dir() or file_under(args.report)):
+    if args.report is not None and unwritable_file(args.report):
         raise SystemExit(f"aquawam train: --report {args.report}: not a file path that can be written")
     try:
         es = EpisodeSet.load(args.data)

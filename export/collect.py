@@ -74,6 +74,8 @@ class CollectConfig:
         # one spelling of the settings, so equal collections hash equal: every kind, defaults filled in
         object.__setattr__(self, "counts", {k: int(self.counts.get(k, 0)) for k in TRIAL0})
         object.__setattr__(self, "seconds", {k: float(self.seconds.get(k, DEFAULT_SECONDS[k])) for k in TRIAL0})
+        if not any(self.counts.values()):
+            raise ValueError("nothing to collect: every episode count is 0")
         if any(self.seconds[k] < 5.0 for k, n in self.counts.items() if n > 0):
             raise ValueError(f"episodes must last at least 5 s (16 history + 20 horizon steps), got {self.seconds}")
         if not 0.0 <= self.top_share < 1.0:
@@ -214,9 +216,7 @@ def collect(out: str | Path, cfg: CollectConfig, workers: int = 1, progress: boo
 
     if limit is not None and limit < 0:
         raise ValueError(f"limit must be ≥ 0 (or None for no limit), got {limit}")
-    planned = plan(cfg)
-    if not planned:
-        raise ValueError("nothing to collect: every episode count is 0")
+    planned = plan(cfg)  # never empty: CollectConfig refuses a collection of nothing
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     settings = cfg.settings()
@@ -326,8 +326,6 @@ def config_from_args(args: argparse.Namespace) -> CollectConfig:
 def run(args: argparse.Namespace) -> int:
     try:  # the settings, checked before anything is simulated
         cfg = config_from_args(args)
-        if not plan(cfg):
-            raise ValueError("nothing to collect: every episode count is 0")
         cfg.settings()  # a blind flight's bundle must exist and be readable
     except (ValueError, OSError) as exc:
         raise SystemExit(f"aquawam collect: {exc}") from None

@@ -26,6 +26,7 @@ import torch
 
 from aquawam_edge import bundle as B
 from aquawam_edge import layout as L
+from aquawam_edge.atomic import fsync_folder
 from aquawam_edge.errors import AquawamError
 from aquawam_edge.sessions import CHECK_CONFIG, create_session, following_process
 from export.dataset import PLAY_KINDS, EpisodeSet, Windows
@@ -413,7 +414,7 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
                 f"(not installed: {out_dir} was left as it was)"]) from None
         _fsync_tree(tmp)  # on disk before the rename makes it the bundle: a power cut leaves no empty file
         _swap_in(tmp, check_out_dir(out_dir))  # checked again: the folder may have changed during the export
-        _fsync_dir(out_dir.parent)
+        fsync_folder(out_dir.parent)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
@@ -481,21 +482,13 @@ def _warn_aside(out_dir: Path) -> None:
                     out_dir, ", ".join(map(str, aside)), out_dir)
 
 
-def _fsync_dir(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _fsync_tree(folder: Path) -> None:
     """Every file of ``folder`` (not recursive: a bundle is flat) and the folder itself to disk."""
     for f in folder.iterdir():
         if f.is_file():
             with open(f, "rb") as fh:
                 os.fsync(fh.fileno())
-    _fsync_dir(folder)
+    fsync_folder(folder)
 
 
 def _swap_in(new: Path, out_dir: Path) -> None:

@@ -35,6 +35,11 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_BUNDLE = ROOT / "models" / "aquawam-v1"
 
 
+def default_bundle() -> str:
+    """The bundle the `aquawam` policy flies when given none: AQUAWAM_BUNDLE, else DEFAULT_BUNDLE."""
+    return str(os.environ.get("AQUAWAM_BUNDLE", DEFAULT_BUNDLE))
+
+
 @lru_cache(maxsize=4)
 def _networks(path: str):
     """Sessions are built once per process and bundle (warm-up included). One shard: the evaluation
@@ -52,7 +57,7 @@ class RuntimePolicy:
                  amortized: bool = False) -> None:
         """amortized: fly the bundle's amortized action heads instead of imagining (the "w/o
         imagination" ablation, aquawam_edge.amortized; the bundle must have them)."""
-        self.bundle = str(bundle or os.environ.get("AQUAWAM_BUNDLE", DEFAULT_BUNDLE))
+        self.bundle = str(bundle or default_bundle())
         self.base_config = config or PlannerConfig()
         self.amortized = amortized
 
