@@ -71,6 +71,13 @@ def _udp() -> socket.socket:
     return s
 
 
+def _ticks(srv, clock, n: int, dt_s: float) -> None:
+    """``n`` updates of a lock-step DVL server, ``dt_s`` of its clock apart."""
+    for _ in range(n):
+        clock.advance(dt_s)
+        srv.update()
+
+
 def _until(predicate, step, timeout_s: float = 2.0) -> bool:
     deadline = time.monotonic() + timeout_s
     while not predicate() and time.monotonic() < deadline:
@@ -213,9 +220,7 @@ def test_dvl_server_never_sends_validity_backwards_or_after_transmission():
     try:
         with socket.create_connection(srv.address) as c:
             assert _until(lambda: srv.n_clients == 1, srv.update)
-            for _ in range(2):
-                clock.advance(0.1)
-                srv.update()
+            _ticks(srv, clock, 2, 0.1)
             reports = _read_lines(c, 3)
         tov = [d["time_of_validity"] for d in reports]
         tot = [d["time_of_transmission"] for d in reports]
@@ -385,9 +390,7 @@ def test_a_nan_position_sample_is_not_sent_and_the_server_goes_on():
     try:
         with socket.create_connection(srv.address) as c:
             assert _until(lambda: srv.n_clients == 1, srv.update)
-            for _ in range(5):
-                clock.advance(0.2)
-                srv.update()
+            _ticks(srv, clock, 5, 0.2)
             data = b""
             while select.select([c], [], [], 0.1)[0]:
                 data += c.recv(65536)
