@@ -405,6 +405,34 @@ def _check_velocity_scale(name: str, data: bytes, scale) -> list[str]:
     return []
 
 
+#: What the estimator's velocity is (its graph's ``velocity_frame``, the manifest's
+#: ``estimator_velocity_frame``): over ground, as the DVL measures it (every bundle before
+#: 2026-12-24, which record neither), or through the water, to which the runtime adds the current
+#: it measured while the DVL had bottom lock (planner, "the current carried").
+VELOCITY_FRAMES = ("over_ground", "through_water")
+
+
+def velocity_frame(manifest: dict) -> str:
+    """The manifest's ``estimator_velocity_frame`` (over_ground where a bundle records none)."""
+    return manifest.get("estimator_velocity_frame", "over_ground")
+
+
+def _check_velocity_frame(name: str, data: bytes, manifest: dict) -> list[str]:
+    """The manifest's ``estimator_velocity_frame`` must be one the runtime knows and the estimator
+    graph's own ``velocity_frame``: a through-water estimate flown as over ground would lose the
+    current, an over-ground one given the current too would count it twice."""
+    frame = velocity_frame(manifest)
+    if frame not in VELOCITY_FRAMES:
+        return [f"estimator_velocity_frame: expected one of {list(VELOCITY_FRAMES)}, found {frame!r}"]
+    try:
+        graph = read_onnx_header(data)[1].get("velocity_frame", "over_ground")
+    except ValueError:
+        return []  # an unreadable graph: _check_onnx names it
+    if graph != frame:
+        return [f"estimator_velocity_frame: expected the estimator's {graph!r} ({name}), found {frame!r}"]
+    return []
+
+
 def _unlisted(root: Path, listed: dict) -> list[str]:
     """Files in the bundle folder that the manifest does not list: a bundle is every file it hashes,
     and nothing else (a graph left beside it would be one that nothing verified). Folders are let be
@@ -509,6 +537,7 @@ def load_bundle(path: str | Path, *, open_sessions: bool = True, require=REQUIRE
             diffs += _check_onnx(f, data, open_sessions)
             if f.role == "estimator":
                 diffs += _check_velocity_scale(f.name, data, manifest.get("velocity_std_m_s"))
+                diffs += _check_velocity_frame(f.name, data, manifest)
         del data
     diffs += _unlisted(root, listed)
     diffs += _duplicates(files)

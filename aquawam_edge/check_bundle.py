@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from aquawam_edge.bundle import load_bundle
+from aquawam_edge.bundle import load_bundle, velocity_frame
 from aquawam_edge.errors import BundleMismatchError, first_line
 
 
@@ -29,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"ok": True, "path": str(bundle.root), "files": sorted(bundle.files),
                           "dataset_fingerprint": m["dataset_fingerprint"], "code_revision": m["code_revision"],
-                          "trust": m.get("trust")}, indent=1))
+                          "trust": m.get("trust"), "estimator_velocity_frame": velocity_frame(m)}, indent=1))
         return 0
     print(f"bundle {bundle.root}: OK (format {m['format_version']}, code {str(m['code_revision'])[:12]}, "
           f"data {str(m['dataset_fingerprint'])[:16]}, created {m['created_utc']})")
@@ -37,6 +37,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {f.name:28s} {f.role:17s} S={str(f.state_dim):4s} {f.dtype:8s} opset={f.opset}")
     print(f"  candidates: {bundle.candidates.shape[0]} candidate command sequences of {bundle.candidates.shape[1]} steps")
     print(f"  trust: {trust_line(m.get('trust'))}")
+    frame = velocity_frame(m)
+    print(f"  estimator: velocity {frame.replace('_', ' ')}"
+          + ("; the runtime adds the current it measured while the DVL had bottom lock" if frame == "through_water" else ""))
     return 0
 
 

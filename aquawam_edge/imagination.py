@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .errors import BundleError, NotReadyError
+from .bundle import velocity_frame
 from .graph_split import ROWS, split_at_gru, split_at_history
 from .layout import COMMAND_DIM, FULL, HISTORY, VEHICLE, H, K
 from .sessions import NO_WARMUP, ManagedSession, SessionConfig, create_session
@@ -399,9 +400,11 @@ class OnnxEstimator:
     """estimate(𝓗^v_t) → (v̂_t, σ_t): graph input history [B,16,32], outputs velocity [B,3], sigma [B,3];
     one history per decision."""
 
-    def __init__(self, session: ManagedSession) -> None:
+    def __init__(self, session: ManagedSession, through_water: bool = False) -> None:
         session.expect({"history": (None, HISTORY, ESTIMATOR_HISTORY_DIM)}, {"velocity": (None, 3), "sigma": (None, 3)})
         self.session = session
+        #: the velocity is through the water (bundle.velocity_frame): the planner adds the current it carries
+        self.through_water = bool(through_water)
         self._history = np.zeros((1, HISTORY, ESTIMATOR_HISTORY_DIM), np.float32)
         self._index = {n: i for i, n in enumerate(session.output_names)}
 
@@ -533,7 +536,8 @@ def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_ba
     heads = {f.state_dim: OnnxActionHead(make("amortized_policy", f.state_dim, 1), f.state_dim)
              for f in bundle.files.values() if f.role == "amortized_policy" and f.dtype == "float32"}
     return Networks(predictor(VEHICLE.dim, warmup_batch), predictor(FULL.dim, 101),
-                    OnnxEstimator(make("estimator", VEHICLE.dim, 1)),
+                    OnnxEstimator(make("estimator", VEHICLE.dim, 1),
+                                  velocity_frame(bundle.manifest) == "through_water"),
                     OnnxOutcome(make("outcome", FULL.dim, K)),
                     np.asarray(bundle.candidates, np.float32), trust_from_manifest(bundle.manifest),
                     heads or None)

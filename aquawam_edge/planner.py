@@ -17,7 +17,7 @@ import numpy as np
 from .budgets import DecisionTimings
 from .candidates import (CruiseCandidates, CruiseConfig, PulseCandidates, PulseConfig, heading_command,
                          levelling_command)
-from .deadreckon import DeadReckoner
+from .deadreckon import DeadReckoner, rotation_world_from_body
 from .kinematics import track_static_object
 from .layout import (COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, DT_S, FULL, GRIPPER_CLOSED_M, HISTORY, JOINT_TARGETS,
                      THRUSTERS, VEHICLE, H, K, neutral_command)
@@ -57,7 +57,7 @@ class PlannerConfig:
     toward a fixed goal (brake into the estimator's accurate range; not for a moving goal,
     Observation.goal_moving); attitude_limit_rad: beyond it
     the attitude guard issues only levelling thrust; predicted_speed_limit_m_s: a predicted ‖v‖ above
-    it rejects the plan."""
+    it rejects the plan; current_tau_s: the time over which the carried current is averaged (below)."""
 
     reach_radius_m: float = 0.10
     grasp_p: float = 0.7
@@ -75,6 +75,17 @@ class PlannerConfig:
     blind_speed_max_m_s: float = 0.15
     attitude_limit_rad: float = 0.35
     predicted_speed_limit_m_s: float = 3.0
+    #: The current carried (an estimator whose velocity is through the water, bundle.velocity_frame):
+    #: while the DVL has bottom lock, each decision's R (v_DVL − v̂) is a sample of the water's
+    #: velocity in the world frame; their mean (every sample alike at first, then forgetting over
+    #: this many seconds, as the current wanders) is added back, rotated into the body, to every blind
+    #: estimate. A steady current moves hull and water together, so no masked history can show it.
+    current_tau_s: float = 30.0
+    #: ...its samples begin this long after the planner's first decision: before, the history holds
+    #: rows from before the start (a hull at rest, which in moving water it is not), and the estimate
+    #: on them says nothing of the water (goto charge station #0: the first three samples 0–6 cm/s
+    #: of a 12 cm/s current, the later ones 11–13).
+    current_settle_s: float = 2.0
     #: The gripper point (TCP) in the body frame with the arm in its ready pose, m: the lever arm
     #: of the hull's rotation in :func:`kinematics.track_static_object` (the simulator's vehicle:
     #: tests/test_runtime_reach.py checks it against the MJCF).
@@ -91,7 +102,8 @@ class PlannerConfig:
 
     def __post_init__(self) -> None:
         if not 0 < self.reach_radius_m or not 0 < self.grasp_p <= 1 or not 0 <= self.alpha_floor <= 1 \
-                or self.blind_speed_max_m_s <= 0 or self.attitude_limit_rad <= 0:
+                or self.blind_speed_max_m_s <= 0 or self.attitude_limit_rad <= 0 or not self.current_tau_s > 0 \
+                or not self.current_settle_s >= 0:
             raise ValueError(f"invalid planner settings: {self}")
 
 
@@ -185,6 +197,18 @@ class Planner:
         self._steps_h = np.arange(H)
         self._v_dvl = np.zeros(3)
         self._was_blind = False
+        # The current carried (PlannerConfig.current_tau_s): its world-frame mean, how many samples
+        # it holds, and the sample the last DVL decision left (its estimator input, v_DVL, R, dt;
+        # pending while _current_next), taken by prepare() or else by the next decision.
+        self._carry = bool(getattr(estimator, "through_water", False))
+        self.current_world_m_s = np.zeros(3)
+        self.current_samples = 0
+        self._run_s = -1.0  # seconds since the first decision (-1: none yet)
+        self._current_next = False
+        self._current_h = np.zeros((HISTORY, S_VEH + COMMAND_DIM), np.float32)
+        self._current_v = np.zeros(3)
+        self._current_r = np.eye(3)
+        self._current_dt = 0.0
         self._object_ned: np.ndarray | None = None
         self._p_last, self._close_last = float("nan"), False
         self._bad_output = ""
@@ -200,6 +224,8 @@ class Planner:
         self._bad_output = ""  # a network output that rejects this decision, when not the predictor's
         if self._trim_next is not None:  # the last pulse decision's trim search, if prepare() did not run it
             self._search_next_trim()
+        if self._current_next:  # the last DVL decision's current sample, likewise
+            self._sample_current()
         c = self.config
         dt = float(obs.dt_s) if np.isfinite(obs.dt_s) else K * DT_S
         dt = min(max(dt, 0.0), H * DT_S)  # a huge finite dt_s would overflow round(); H steps is the plan's end
@@ -208,6 +234,7 @@ class Planner:
         # Time the dead reckoning owes: a rejected decision's interval too, integrated by the next
         # decision that knows a velocity (DeadReckoner.step clips it to its max_step_s).
         self._dr_dt += dt
+        self._run_s = 0.0 if self._run_s < 0 else self._run_s + dt
         if not self._load(obs):
             return self._reject("rejected_input", "state or history non-finite or out of range", t0, started, 0.0,
                                 not obs.dvl_valid)
@@ -224,6 +251,11 @@ class Planner:
             self.events["blind_decisions"] += 1
         else:
             self._v_dvl[:] = state[FULL.velocity]
+            if self._carry and self._run_s >= c.current_settle_s:
+                self._current_h[:] = self._estimator_history()
+                self._current_v[:] = self._v_dvl
+                self._current_r[:] = rotation_world_from_body(roll, pitch, yaw)
+                self._current_dt, self._current_next = dt, True
             self.dr.step(self._v_dvl, roll, pitch, yaw, float(state[FULL.depth]), self._dr_dt)
             self._dr_dt = 0.0
             self.dr.observe_altitude(float(state[FULL.altitude]), float(state[FULL.depth]))
@@ -290,6 +322,8 @@ class Planner:
         decision is published, in the time before the next one.
 
         - The cruise set's random draws (CruiseCandidates.prepare).
+        - With the DVL, the current carried: the estimator on this decision's history
+          (``_sample_current``).
         - Within reach, the trim search for the next pulse decision (``_search_next_trim``, from
           the state this decision's chosen future reaches K steps on).
         - The token's GRU over the rows the next decision's history will begin with if it comes K
@@ -304,6 +338,8 @@ class Planner:
         says yes, the rest is left to the decision, so a request waits at most for the piece
         running (the longest, the 13 trim variants' imagine). Returns whether every piece ran."""
         pieces = [self.cruise.prepare]
+        if self._current_next:
+            pieces.append(self._sample_current)
         if self._trim_next is not None:
             pieces.append(self._search_next_trim)
         if self._imagined is not None:
@@ -360,16 +396,12 @@ class Planner:
             state[FULL.altitude] = max(alt, 0.0) if np.isfinite(alt) else 0.0
         alt_h = self._history[:, FULL.altitude]  # a view: filled in place
         alt_h[~np.isfinite(alt_h)] = state[FULL.altitude]
-        h = self._hist_veh
-        h[:, :S_VEH] = self._history[:, :S_VEH]
-        h[:, S_VEH:] = self._history[:, S_FULL:]
-        vel_h = h[:, FULL.velocity]  # masked inside the estimator graph; NaN would survive the mask
-        vel_h[~np.isfinite(vel_h)] = 0.0
-        v_hat, sigma = self.estimator.estimate(h)
+        v_hat, sigma = self.estimator.estimate(self._estimator_history())
         v_hat, sigma = np.asarray(v_hat, np.float64), np.asarray(sigma, np.float64)
-        if not (v_hat.shape == (3,) and sigma.shape == (3,) and np.isfinite(v_hat).all() and np.isfinite(sigma).all()
-                and np.abs(v_hat).max() <= self.config.bounds.velocity_m_s and (sigma >= 0).all()):
+        if not self._estimate_ok(v_hat, sigma):
             return False
+        if self._carry:  # through the water: the current measured with the DVL, into the body frame
+            v_hat = v_hat + rotation_world_from_body(roll, pitch, yaw).T @ self.current_world_m_s
         state[FULL.velocity] = v_hat
         vel = self._history[:, FULL.velocity]
         lost = ~np.isfinite(vel)
@@ -378,6 +410,34 @@ class Planner:
         self._dr_dt = 0.0
         self.trust.update(v_hat, sigma)
         return True
+
+    def _estimator_history(self) -> np.ndarray:
+        """The estimator's input (16, 32) from the history, the masked velocity channels zero where
+        not finite (they are masked inside the graph, but NaN would survive the mask)."""
+        h = self._hist_veh_from_full()
+        vel_h = h[:, FULL.velocity]
+        vel_h[~np.isfinite(vel_h)] = 0.0
+        return h
+
+    def _estimate_ok(self, v_hat: np.ndarray, sigma: np.ndarray) -> bool:
+        return bool(v_hat.shape == (3,) and sigma.shape == (3,) and np.isfinite(v_hat).all()
+                    and np.isfinite(sigma).all() and np.abs(v_hat).max() <= self.config.bounds.velocity_m_s
+                    and (sigma >= 0).all())
+
+    def _sample_current(self) -> None:
+        """One sample of the current carried (PlannerConfig.current_tau_s) from the last DVL
+        decision: R (v_DVL − v̂), horizontal (the water's drift is). A history the estimator cannot
+        read (rows not yet finite at the start) gives no sample."""
+        self._current_next = False
+        v_hat, sigma = self.estimator.estimate(self._current_h)
+        v_hat, sigma = np.asarray(v_hat, np.float64), np.asarray(sigma, np.float64)
+        if not self._estimate_ok(v_hat, sigma):
+            return
+        sample = self._current_r @ (self._current_v - v_hat)
+        sample[2] = 0.0
+        self.current_samples += 1
+        w = max(1.0 / self.current_samples, min(1.0, self._current_dt / self.config.current_tau_s))
+        self.current_world_m_s += w * (sample - self.current_world_m_s)
 
     def _object(self, obs: Observation, roll: float, pitch: float, yaw: float) -> bool:
         """Keep the object anchored in the dead-reckoned world frame; re-anchor it when unseen."""

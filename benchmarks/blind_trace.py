@@ -11,7 +11,9 @@ wrong in any blind loop from one made wrong by where the dead-reckoned goal send
 
 Prints evenly spaced lines from the loss to the end, then the verdict, the final position error and
 the mean |v_true − v_plan| per body axis (the velocity error that the position error integrates),
-and how much of that error the water's current (in the body frame) accounts for.
+and how much of that error the water's current (in the body frame) accounts for; with a
+through-water estimator (bundle ``estimator_velocity_frame``), the current the planner carried
+from before the loss beside the water's own.
 """
 
 from __future__ import annotations
@@ -40,7 +42,8 @@ def trace(task: str, trial: int, truth_program: bool = False, episode_s: float |
                 t = info["truth"]
                 current_body = quat_to_matrix(t.quat_wxyz).T @ np.asarray(t.current_world_m_s, np.float64)
                 rows.append((t.time_s, *(believed - t.position_ned_m), *t.velocity_body_m_s,
-                             *self.planner.velocity_body_m_s, *current_body))
+                             *self.planner.velocity_body_m_s, *current_body,
+                             *getattr(self.planner, "current_world_m_s", np.full(3, np.nan)), *t.current_world_m_s))
             return None if truth_program else believed
 
     spec = trial_spec(task, trial, "none", True)
@@ -48,13 +51,17 @@ def trace(task: str, trial: int, truth_program: bool = False, episode_s: float |
         from dataclasses import replace
 
         spec = replace(spec, episode_s=float(episode_s))
-    ep = run_trial(Traced(), spec)
+    ep_policy = Traced()
+    ep = run_trial(ep_policy, spec)
     verdict = get_judge("official")(spec, ep.trajectory)
-    a = np.array(rows, np.float64).reshape(-1, 13)
+    a = np.array(rows, np.float64).reshape(-1, 19)
     return {"task": task, "trial": trial, "success": bool(verdict.success), "details": verdict.details,
             "t_s": a[:, 0].tolist(), "position_error_m": np.hypot(a[:, 1], a[:, 2]).tolist(),
             "velocity_true_m_s": a[:, 4:7].tolist(), "velocity_plan_m_s": a[:, 7:10].tolist(),
-            "current_body_m_s": a[:, 10:13].tolist()}
+            "current_body_m_s": a[:, 10:13].tolist(),
+            "current_carried_world_m_s": a[0, 13:16].tolist() if len(a) else None,
+            "current_world_at_loss_m_s": a[0, 16:19].tolist() if len(a) else None,
+            "carries_current": bool(getattr(ep_policy.planner, "_carry", False))}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -84,6 +91,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"the water's current in the body frame: mean {c.mean(axis=0).round(3).tolist()} m/s; the velocity "
           f"error's correlation with it {np.round(corr, 2).tolist()}; RMS error {np.sqrt((e ** 2).mean(axis=0)).round(3).tolist()}"
           f", less the current {np.sqrt(((e - c) ** 2).mean(axis=0)).round(3).tolist()} m/s")
+    if r["carries_current"]:
+        print(f"the current carried from before the loss (world frame) {np.round(r['current_carried_world_m_s'], 3).tolist()} m/s; "
+              f"the water's at the loss {np.round(r['current_world_at_loss_m_s'], 3).tolist()} m/s")
+    else:
+        print("this bundle's estimator is over ground: no current is carried")
     if a.json:
         with open(a.json, "w", encoding="utf-8") as f:
             json.dump(r, f)

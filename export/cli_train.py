@@ -14,6 +14,7 @@ from aquawam_edge.cli_args import (count, fraction, nonnegative_float, positive_
                                    unwritable_file)
 from aquawam_edge.errors import AquawamError
 from export.dataset import EpisodeSet
+from export.models import ESTIMATOR_TARGETS
 from export.train import TrainConfig, save_checkpoint, train_all
 
 SCALES = (L.VEHICLE.dim, L.FULL.dim)
@@ -57,6 +58,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--teach-token", type=nonnegative_float, default=d.teach_token, metavar="WEIGHT",
                         help="teach the disturbance token the simulator's recorded current and thruster efficiencies "
                              "with this weight (training only; needs a collection since 2026-12-22; 0 = off, as shipped)")
+    parser.add_argument("--estimator-target", choices=ESTIMATOR_TARGETS, default=d.estimator_target,
+                        help="what the velocity estimator estimates: over_ground (the DVL's velocity) or "
+                             "through_water (less the recorded current, which the runtime carries from "
+                             "before the loss; needs a collection since 2026-12-22; the shipped recipe's)")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -67,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
                           seed=args.seed, no_play=args.no_play, use_token=not args.no_token, amortized=args.amortized,
                           width=args.width, token_dim=args.token_dim, estimator_steps=args.estimator_steps,
                           outcome_steps=args.outcome_steps, teach_token=args.teach_token,
+                          estimator_target=args.estimator_target,
                           progress=not args.no_progress)
     except ValueError as exc:  # TrainConfig's own checks, for callers that build args by hand
         raise SystemExit(f"aquawam train: {exc}") from None
@@ -80,9 +86,11 @@ def run(args: argparse.Namespace) -> int:
         es.split(cfg.held_out_fraction, cfg.seed)
     except (OSError, ValueError) as exc:  # no folder or episodes, an unreadable episode, too few to split
         raise SystemExit(f"aquawam train: {args.data}: {exc}") from None
-    missing = [e.name for e in es.episodes if e.disturbance is None] if cfg.teach_token else []
+    needs_truth = cfg.teach_token or cfg.estimator_target == "through_water"
+    missing = [e.name for e in es.episodes if e.disturbance is None] if needs_truth else []
     if missing:
-        raise SystemExit(f"aquawam train: --teach-token: {len(missing)} episodes of {args.data} recorded no "
+        flag = "--teach-token" if cfg.teach_token else "--estimator-target through_water"
+        raise SystemExit(f"aquawam train: {flag}: {len(missing)} episodes of {args.data} recorded no "
                          f"disturbance (truth_current_body_m_s; collections since 2026-12-22), e.g. {missing[0]}")
     scales = tuple(args.scales)
     if max(scales) > es.state_dim:

@@ -333,6 +333,12 @@ class Windows:
         every episode recorded it)."""
         return None if self._z is None else self._z[self.rows - 1]
 
+    @property
+    def current_body(self) -> np.ndarray | None:
+        """[N, 3] the water's recorded velocity in the body frame at the present step t (m/s; None
+        unless every episode recorded it): what separates v_t over ground from v_t through the water."""
+        return None if self._z is None else self._z[self.rows, :3]
+
     def _span(self, lo: int, hi: int) -> np.ndarray:
         return self.rows[:, None] + np.arange(lo, hi)
 

@@ -195,6 +195,10 @@ class Predictor(Normalised):
         return self.imagine(state, history, actions)
 
 
+#: What a velocity estimator's heads may estimate (EstimatorConfig.target).
+ESTIMATOR_TARGETS = ("over_ground", "through_water")
+
+
 @dataclass(frozen=True)
 class EstimatorConfig:
     """estimate(H^v_t) ↦ v̂_t, σ_t (Eq. 5, §3.5), on the 19-dim vehicle history.
@@ -203,6 +207,13 @@ class EstimatorConfig:
     velocity heads (paper 3); head_width: their hidden width; masked: the state channels of the
     history that are masked. The paper masks the velocity; the altitude is masked too, because it
     comes from the same DVL and is gone with it when bottom lock is lost.
+
+    target: what the heads estimate. "over_ground" (the paper's, and every bundle before
+    2026-12-24): the body velocity the DVL measures. "through_water": that velocity less the water's
+    current (the recorded truth_current_body_m_s), the part the masked history can show. A steady
+    current moves the water and the hull together, so no IMU reading or command reveals it; the
+    runtime measures it while the DVL has bottom lock and carries it through the loss
+    (aquawam_edge.planner, "the current carried"). The graph records it (``velocity_frame``).
     """
 
     width: int = 384
@@ -211,8 +222,11 @@ class EstimatorConfig:
     n_heads: int = 3
     head_width: int = 128
     masked: tuple[int, ...] = (*range(_VEL.start, _VEL.stop), L.StateLayout.altitude)
+    target: str = "over_ground"
 
     def __post_init__(self) -> None:
+        if self.target not in ESTIMATOR_TARGETS:
+            raise ValueError(f"estimator target must be one of {ESTIMATOR_TARGETS}, got {self.target!r}")
         if self.n_heads < 2:
             raise ValueError(f"the spread σ_t needs at least 2 heads, got {self.n_heads}")
         if min(self.width, self.token_dim, self.head_width) < 1 or not 0.0 <= self.dropout < 1.0:

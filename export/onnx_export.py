@@ -224,11 +224,13 @@ def export_estimator(model: VelocityEstimator, path: Path, *, recorded: Windows 
 
 def velocity_scale(model: VelocityEstimator) -> dict[str, str]:
     """The velocity normalisation (m/s) the trust statistic's σ_0 is expressed in (Eq. 6, App. B),
-    and the history channels the graph ignores (the runtime may leave them NaN)."""
+    the history channels the graph ignores (the runtime may leave them NaN), and what its velocity
+    is: over ground, or through the water (the runtime then adds the current it carries)."""
     v = L.StateLayout.velocity
     return {"velocity_mean_m_s": json.dumps(model.state_mean[v].tolist()),
             "velocity_std_m_s": json.dumps(model.state_std[v].tolist()),
-            "masked_channels": json.dumps([L.VEHICLE.names[i] for i in model.config.masked])}
+            "masked_channels": json.dumps([L.VEHICLE.names[i] for i in model.config.masked]),
+            "velocity_frame": model.config.target}
 
 
 def export_outcome(model: OutcomeHead, path: Path, *, recorded: Windows | None = None,
@@ -400,6 +402,7 @@ def write_bundle(out_dir: str | Path, predictors: dict[int, Predictor], estimato
             "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "candidates_source": "play episodes" if episodes is not None else f"OU process, seed {seed}",
             "velocity_std_m_s": json.loads(velocity_scale(estimator)["velocity_std_m_s"]),
+            "estimator_velocity_frame": estimator.config.target,
             "parity": parity,
         }
         if truth_fingerprint is not None:  # the taught token's targets, which dataset_fingerprint leaves out

@@ -22,7 +22,7 @@ from aquawam_edge import layout as L
 from aquawam_edge.atomic import atomic_write
 from aquawam_edge.errors import AquawamError
 from export.dataset import BLIND_KIND, DISTURBANCE_DIM, PLAY_KINDS, EpisodeSet, NormStats, Windows, make_windows
-from export.models import (AmortizedConfig, AmortizedPolicy, EstimatorConfig, OutcomeConfig, OutcomeHead,
+from export.models import (ESTIMATOR_TARGETS, AmortizedConfig, AmortizedPolicy, EstimatorConfig, OutcomeConfig, OutcomeHead,
                            Predictor, PredictorConfig, VelocityEstimator)
 
 _VEL = L.StateLayout.velocity
@@ -38,7 +38,8 @@ class TrainConfig:
     verify_every: steps between dataset fingerprint checks; no_play / use_token / amortized:
     the ablations of Table 4; width / token_dim: network sizes (paper 384 / 96); teach_token: the
     weight of the token's teaching loss (``TokenTeacher``; 0: none; the shipped recipe,
-    export.make_bundle.RECIPE, uses 1)."""
+    export.make_bundle.RECIPE, uses 1); estimator_target: the estimator's target
+    (export.models.EstimatorConfig.target; "through_water" needs the recorded current)."""
 
     steps: int = 3000
     batch_size: int = 64
@@ -58,6 +59,7 @@ class TrainConfig:
     estimator_steps: int = 0
     outcome_steps: int = 0
     teach_token: float = 0.0
+    estimator_target: str = "over_ground"
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -67,6 +69,8 @@ class TrainConfig:
             raise ValueError(f"nominal_warmup in [0, 1) and held_out_fraction in (0, 1): {self}")
         if self.estimator_steps < 0 or self.outcome_steps < 0 or self.nominal_weight < 0 or self.teach_token < 0:
             raise ValueError(f"estimator_steps/outcome_steps/nominal_weight/teach_token must be ≥ 0: {self}")
+        if self.estimator_target not in ESTIMATOR_TARGETS:
+            raise ValueError(f"estimator_target must be one of {ESTIMATOR_TARGETS}, got {self.estimator_target!r}")
 
     def steps_for(self, what: str) -> int:
         return {"estimator": self.estimator_steps, "outcome": self.outcome_steps}.get(what, 0) or self.steps
@@ -199,16 +203,27 @@ def train_predictor(train: EpisodeSet, state_dim: int, cfg: TrainConfig,
 def train_estimator(train: EpisodeSet, cfg: TrainConfig, init_from: Predictor | None = None,
                     check: Callable[[], None] | None = None) -> tuple[VelocityEstimator, list[float]]:
     """Three heads on masked histories → v_t (§3.5); each head sees its own bootstrap weights
-    (Poisson(1) per window), so their spread σ_t reflects what the data leaves undetermined."""
+    (Poisson(1) per window), so their spread σ_t reflects what the data leaves undetermined.
+    cfg.estimator_target "through_water": v_t less the recorded current at t (ValueError when an
+    episode recorded none). The normalisation stays the over-ground velocity's, so σ_0 and the
+    trust statistic's scale mean what they meant."""
     torch.manual_seed(cfg.seed + 1)
     es = train.at_scale(L.VEHICLE.dim)
-    config = EstimatorConfig(width=cfg.width, token_dim=cfg.token_dim)
+    config = EstimatorConfig(width=cfg.width, token_dim=cfg.token_dim, target=cfg.estimator_target)
     w = make_windows(es, nan_ok=config.masked)  # blind stretches train it too, the target v_t is known
     model = VelocityEstimator(config)
     model.set_normalization(NormStats.from_episodes(es))
     if init_from is not None and init_from.encoder is not None:
         model.load_encoder_from(init_from)
-    target = (w.state[:, _VEL] - model.state_mean[_VEL].numpy()) / model.state_std[_VEL].numpy()
+    v = w.state[:, _VEL]
+    if config.target == "through_water":
+        current = w.current_body
+        if current is None:
+            missing = next(e.name for e in es.episodes if e.disturbance is None)
+            raise ValueError(f"estimator target through_water needs every episode's recorded current "
+                             f"(truth_current_body_m_s; collections since 2026-12-22); {missing} has none")
+        v = v - current
+    target = (v - model.state_mean[_VEL].numpy()) / model.state_std[_VEL].numpy()
     boot = np.random.default_rng(cfg.seed).poisson(1.0, size=(model.config.n_heads, len(w))).astype(np.float32)
 
     def loss(idx, _step):
@@ -491,13 +506,22 @@ def imu_integration(states: np.ndarray, t0: int, n: int, history: int = L.HISTOR
 def estimator_report(model: VelocityEstimator, held: EpisodeSet, seconds=(10, 30, 60),
                      withheld_only: bool = False) -> dict:
     """Velocity RMSE over blind windows of 10, 30 and 60 s, estimator against IMU integration.
-    withheld_only: windows only where a blind flight's runtime flew without its DVL."""
+    withheld_only: windows only where a blind flight's runtime flew without its DVL.
+
+    A through-water estimator (EstimatorConfig.target) is scored over ground as the runtime flies
+    it, its estimate plus the current; here the current is the recorded one (the runtime's is what
+    it measured before the loss, so in the loop the figure is a bound it approaches), which makes
+    the figure the through-water RMSE (``current``: "recorded"). Episodes without a recorded
+    current are left out."""
     es, out = held.at_scale(L.VEHICLE.dim), {}
+    water = model.config.target == "through_water"
     for sec in seconds:
         n = int(round(sec / L.DT_S))
-        est, imu, true = [], [], []
+        est, imu, true, current = [], [], [], []
         for e in es.episodes:
             if withheld_only and e.withheld_from_step < 0:
+                continue
+            if water and e.disturbance is None:
                 continue
             sa = np.concatenate([e.states, e.commands], axis=1)
             imu_ok = np.isfinite(e.states[:, : L.StateLayout.accel.stop]).all(axis=1)
@@ -511,14 +535,17 @@ def estimator_report(model: VelocityEstimator, held: EpisodeSet, seconds=(10, 30
                     est.append(model(_t(hist))[0].numpy())
                 imu.append(imu_integration(e.states, t0, n))
                 true.append(e.states[steps][:, _VEL])
+                current.append(e.disturbance[steps, :3] if water else np.zeros((n, 3), np.float32))
         key = f"{sec}s"
         if not true:
             out[key] = {"n_windows": 0, "note": f"no held-out episode is longer than {sec} s + history"}
             continue
-        true_a = np.concatenate(true)
-        e_r, i_r = rmse(np.concatenate(est), true_a), rmse(np.concatenate(imu), true_a)
+        true_a, est_a, cur_a = np.concatenate(true), np.concatenate(est), np.concatenate(current)
+        e_r, i_r = rmse(est_a + cur_a, true_a), rmse(np.concatenate(imu), true_a)
         out[key] = {"n_windows": len(true), "estimator_rmse_m_s": e_r, "imu_integration_rmse_m_s": i_r,
                     "ratio": e_r / i_r if i_r > 0 else float("nan")}
+        if water:  # over ground with the recorded current: the same as through the water against v − c
+            out[key]["current"] = "recorded"
     if "30s" in out and "ratio" in out["30s"]:
         out["target_30s_ratio_le_0_5_met"] = bool(out["30s"]["ratio"] <= 0.5)
     return out

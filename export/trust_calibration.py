@@ -8,7 +8,8 @@ readings standing in for the truth:
 
 - a window starts at a step t_0 (every half window; in a blind flight only where its runtime flew
   blind), v_0 = the DVL velocity at t_0 − 1, and runs ``window_s`` of decisions, v̂_t and σ_t from
-  the estimator on the history before each decision, as the runtime would have had it;
+  the estimator on the history before each decision, as the runtime would have had it (a
+  through-water estimator's plus the recorded current, where the runtime adds the one it carried);
 - a window is *null* when the measured velocity stayed within ``null_max_change`` of v_0 throughout
   (normalised: 0.25 is 2.5 cm/s surge at the shipped data's 0.10 m/s), so an alarm there
   (S_t ≥ η, full trust) is false; it is a *change* window when it left v_0 by ``change_min_change`` or
@@ -53,7 +54,10 @@ def blind_windows(estimator: VelocityEstimator, held: EpisodeSet, window_s: floa
     n_dec = int(round(window_s / (L.K * L.DT_S)))
     span = n_dec * L.K
     zs, change = [], []
+    water = estimator.config.target == "through_water"
     for e in held.at_scale(L.VEHICLE.dim).episodes:
+        if water and e.disturbance is None:
+            continue  # a through-water estimate is over ground only with the current, which it lacks
         sa = np.concatenate([e.states, e.commands], axis=1).astype(np.float32)
         first = max(L.HISTORY, e.withheld_from_step) if e.kind == BLIND_KIND else L.HISTORY
         for t0 in range(max(first, 1), len(e.states) - span + 1, max(1, span // 2)):
@@ -66,7 +70,10 @@ def blind_windows(estimator: VelocityEstimator, held: EpisodeSet, window_s: floa
             hist = np.stack([sa[t - L.HISTORY: t] for t in steps])
             with torch.no_grad():
                 v_hat, sigma = estimator(torch.from_numpy(hist))
-            zs.append(z_statistic(v_hat.double().numpy(), v0, sigma.double().numpy(), sigma0, scale))
+            v_hat = v_hat.double().numpy()
+            if water:  # the runtime adds the current it carried from before the loss; here the recorded one
+                v_hat = v_hat + e.disturbance[steps, :3]
+            zs.append(z_statistic(v_hat, v0, sigma.double().numpy(), sigma0, scale))
             change.append(float(np.linalg.norm((v - v0) / scale, axis=1).max()))
     return zs, np.asarray(change)
 

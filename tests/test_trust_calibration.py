@@ -115,3 +115,33 @@ def test_check_bundle_prints_the_calibration(tmp_path, capsys):
     assert cli.main(["check-bundle", str(tmp_path / "rb"), "--no-sessions"]) == 0
     out = capsys.readouterr().out
     assert f"κ {manifest['trust']['kappa']:.3g}, η {manifest['trust']['eta']:.3g}" in out and "stated 0.2" in out
+
+
+def test_a_through_water_estimator_is_calibrated_over_ground_with_the_recorded_current():
+    """The runtime adds the current it carried to a through-water estimate; calibration adds the
+    recorded one, so z measures the same over-ground departure from v_0. Episodes that recorded no
+    current are left out (their estimate has no over-ground reading)."""
+    from dataclasses import replace
+
+    from export.dataset import DISTURBANCE_DIM
+
+    held = _held()
+    over = _estimator()
+    water = VelocityEstimator(replace(over.config, target="through_water"))
+    water.load_state_dict(over.state_dict())
+    water.eval()
+    zs, change = blind_windows(water, held, window_s=10.0)  # no episode recorded a current
+    assert zs == [] and len(change) == 0
+    z_none = np.zeros((400, DISTURBANCE_DIM), np.float32)
+    z_cur = z_none.copy()
+    z_cur[:, 0] = 0.3  # a current the estimate would otherwise miss: z grows with it
+    for z, grows in ((z_none, False), (z_cur, True)):
+        eps = EpisodeSet([replace(e, disturbance=z) for e in held.episodes], {"generator": "test"})
+        zs_o, ch_o = blind_windows(over, eps, window_s=10.0)
+        zs_w, ch_w = blind_windows(water, eps, window_s=10.0)
+        np.testing.assert_array_equal(ch_o, ch_w)
+        if grows:
+            assert np.mean([zw.mean() - zo.mean() for zw, zo in zip(zs_w, zs_o)]) > 0.5
+        else:
+            for zo, zw in zip(zs_o, zs_w):
+                np.testing.assert_allclose(zw, zo, rtol=1e-6)
