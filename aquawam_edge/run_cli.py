@@ -254,8 +254,6 @@ class ProgramSource(_PlannerSource):
             dt = 0.0 if self._last_t is None else st.t_s - self._last_t
             believed = self._blind.step(st.dvl_valid, pos, self._v_plan, *att, st.depth_m, dt)
             pos = pos if believed is None else believed
-        else:
-            believed = None
         self._last_t = st.t_s
         if np.all(np.isfinite(att)) and np.all(np.isfinite(pos)):
             q = quat_from_rpy(att)
@@ -265,8 +263,7 @@ class ProgramSource(_PlannerSource):
             obj = grip + r @ (self._r_bg @ p_obj) if np.all(np.isfinite(p_obj)) else None
             closed = float(st.last_command[layout.JOINT_TARGETS.start]) >= self._closed_m
             self.step = self.program.update(pos, q, st.t_s, gripper_position_ned_m=grip,
-                                            object_position_ned_m=obj, gripper_closed=closed,
-                                            dead_reckoned=believed is not None)
+                                            object_position_ned_m=obj, gripper_closed=closed)
             if self.step.advanced:
                 self.advances.append((st.t_s, self.step.index))
         elif self.step is not None:

@@ -89,8 +89,7 @@ def _run(env: AquaEnv, policy, spec: TrialSpec, record_images: bool) -> Episode:
         step = program.update(pos, truth.quat_wxyz, t,
                               gripper_position_ned_m=grip,
                               object_position_ned_m=obj_seen,
-                              gripper_closed=gripper_cmd >= GRIPPER_CLOSED_THRESHOLD_M,
-                              dead_reckoned=believed is not None)
+                              gripper_closed=gripper_cmd >= GRIPPER_CLOSED_THRESHOLD_M)
         if step.advanced:
             events.append((t, f"advance:{step.index}"))
             if step.done:

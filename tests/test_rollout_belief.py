@@ -78,18 +78,3 @@ def test_the_runtime_dead_reckons_from_the_last_fix_once_the_dvl_is_lost():
     np.testing.assert_allclose(first, (1.0, 2.0, 7.5))
     second = step((9.0, 9.0, 7.0), False)  # 0.1 s at 0.2 m/s forward, facing east
     np.testing.assert_allclose(second, (1.0, 2.02, 7.5), atol=1e-9)
-
-
-def test_a_policy_on_its_own_estimate_reaches_a_waypoint_nearer():
-    """A believed pose is a dead-reckoned one: the program reaches navigation goals 0.6 m nearer
-    (sim.tasks.program.BLIND_REACH_MARGIN_M), so 0.6 m from the first waypoint is not there yet."""
-    first = np.asarray(SPEC.subgoals[0].position_ned_m, np.float64)
-    for off, advanced in ((0.6, False), (0.2, True)):
-        at = first + np.array([off, 0.0, 0.0])
-
-        class _There(_Still):
-            def believed_position(self, obs, info):
-                return at
-
-        ep = run_trial(_There(), SPEC)
-        assert any(e == "advance:1" for _, e in ep.trajectory.events) == advanced

@@ -145,34 +145,3 @@ def test_default_gripper_offset_is_the_runtimes_lever_arm():
     from sim.tasks.program import GRIPPER_OFFSET_BODY_M
 
     np.testing.assert_allclose(GRIPPER_OFFSET_BODY_M, PlannerConfig().gripper_in_body_m, atol=1e-12)
-
-
-@pytest.mark.parametrize("kind,d,sighted,blind", [
-    ("waypoint", 0.89, True, False), ("waypoint", 0.31, True, False), ("waypoint", 0.29, True, True),
-    ("scan_node", 3.0, True, False), ("scan_node", 2.89, True, True),
-    ("inspect_node", 1.0, True, False), ("inspect_node", 0.89, True, True),
-])
-def test_on_a_dead_reckoned_pose_navigation_goals_are_reached_nearer(kind, d, sighted, blind):
-    """0.6 m nearer (BLIND_REACH_MARGIN_M), never nearer than 0.3 m: the rules' margin inside the
-    judges' tolerances is for a pose known with the DVL, and dead reckoning's drift spends it."""
-    from sim.tasks.program import BLIND_REACH_MARGIN_M, BLIND_REACH_MIN_M
-
-    assert (BLIND_REACH_MARGIN_M, BLIND_REACH_MIN_M) == (0.6, 0.3)
-    for dead_reckoned, advances in ((False, sighted), (True, blind)):
-        p = _prog(SubGoal(kind, (0.0, 0.0, 3.0), heading_rad=None if kind == "waypoint" else 0.0))
-        p.update((0.0, -d, 3.0), LEVEL, 0.0, dead_reckoned=dead_reckoned)
-        assert p.done == advances, (dead_reckoned, advances)
-
-
-def test_on_a_dead_reckoned_pose_sighted_goals_keep_their_rules():
-    """A delivery is reached by the gripper's own 0.15 m, seen by the camera, blind or not."""
-    p = _prog(SubGoal("deliver", (0.0, 0.0, 3.0)))
-    p.update((0.0, 0.0, 2.0), LEVEL, 0.0, gripper_position_ned_m=(0.0, 0.14, 3.0 - DROP_ABOVE_BOX_M),
-             dead_reckoned=True)
-    assert p.done
-
-
-def test_a_goal_already_nearer_than_the_floor_is_not_widened_blind():
-    p = _prog(SubGoal("waypoint", (0.0, 0.0, 3.0), reach_m=0.2))
-    p.update((0.0, -0.25, 3.0), LEVEL, 0.0, dead_reckoned=True)
-    assert not p.done

@@ -31,15 +31,6 @@ from .schema import (
 GRIPPER_OFFSET_BODY_M = (0.364, 0.0, 0.362)
 #: The drop point lies this far above the box centre.
 DROP_ABOVE_BOX_M = 0.35
-#: On a dead-reckoned pose (``update(dead_reckoned=True)``) a waypoint, scan node or inspection node
-#: is reached this much nearer than its rule says, down to BLIND_REACH_MIN_M: the rules lie 0.1–0.5 m
-#: inside the judges' tolerances (App. C), a margin that holds for a pose known with the DVL and
-#: that dead reckoning's drift (about 1 m after a minute blind, README "The current carried")
-#: spends before the hull arrives (a goal already nearer than that is left as it is). Sighted
-#: goals (grasp, deliver, follow) keep their rules.
-BLIND_REACH_MARGIN_M = 0.6
-BLIND_REACH_MIN_M = 0.3
-_BLIND_REACH_KINDS = ("waypoint", "scan_node", "inspect_node")
 
 
 def grasp_approach(displacement_ned_m: np.ndarray) -> np.ndarray:
@@ -118,15 +109,12 @@ class TaskProgram:
         gripper_position_ned_m=None,
         object_position_ned_m=None,
         gripper_closed: bool = False,
-        dead_reckoned: bool = False,
     ) -> ProgramStep:
         """Advance if the current sub-goal is met, then report the (possibly new) current one.
 
         ``position_ned_m`` (3,), ``quat_wxyz`` (4,) body→world: the pose the policy believes;
         ``object_position_ned_m``: the object's centre as the policy sees it (else the sub-goal's);
-        ``gripper_closed``: the gripper command is closed; ``dead_reckoned``: the pose is dead-reckoned
-        (the DVL lost), so navigation goals are reached nearer (BLIND_REACH_MARGIN_M). At most one
-        advance per update.
+        ``gripper_closed``: the gripper command is closed. At most one advance per update.
         """
         pos = np.asarray(position_ned_m, dtype=np.float64)
         rot = quat_to_matrix(quat_wxyz)
@@ -137,7 +125,7 @@ class TaskProgram:
             else np.asarray(gripper_position_ned_m, dtype=np.float64)
         )
         step = self._evaluate(pos, rot, yaw, grip, t_s, object_position_ned_m, gripper_closed, False)
-        if not step.done and self._met(step, t_s, gripper_closed, dead_reckoned):
+        if not step.done and self._met(step, t_s, gripper_closed):
             self.index += 1
             self._closed_since_s = None
             step = self._evaluate(pos, rot, yaw, grip, t_s, object_position_ned_m, gripper_closed, True)
@@ -153,7 +141,7 @@ class TaskProgram:
         return replace(step, goal_velocity_body_m_s=quat_to_matrix(quat_wxyz).T @ step.goal_velocity_world_m_s,
                        yaw_error_rad=_yaw_error(self.subgoals[step.index], step.goal_yaw_rad, yaw))
 
-    def _met(self, step: ProgramStep, t_s: float, gripper_closed: bool, dead_reckoned: bool = False) -> bool:
+    def _met(self, step: ProgramStep, t_s: float, gripper_closed: bool) -> bool:
         goal = self.subgoals[self.index]
         rule = goal.rule
         if goal.kind == "follow":
@@ -167,10 +155,7 @@ class TaskProgram:
             return t_s - self._closed_since_s >= HOLD_CHECK_S - 1e-9
         if goal.kind == "deliver":
             return step.within_reach and not gripper_closed
-        reach = rule.reach_m
-        if dead_reckoned and goal.kind in _BLIND_REACH_KINDS:
-            reach = min(reach, max(BLIND_REACH_MIN_M, reach - BLIND_REACH_MARGIN_M))
-        within = step.distance_m <= reach
+        within = step.distance_m <= rule.reach_m
         if rule.heading_tol_rad is not None:
             within = within and abs(step.yaw_error_rad) <= rule.heading_tol_rad
         return within
@@ -233,5 +218,4 @@ class TaskProgram:
         )
 
 
-__all__ = ["TaskProgram", "ProgramStep", "grasp_approach", "GRIPPER_OFFSET_BODY_M", "DROP_ABOVE_BOX_M", "REACH_M",
-           "BLIND_REACH_MARGIN_M", "BLIND_REACH_MIN_M"]
+__all__ = ["TaskProgram", "ProgramStep", "grasp_approach", "GRIPPER_OFFSET_BODY_M", "DROP_ABOVE_BOX_M", "REACH_M"]
