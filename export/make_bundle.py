@@ -35,8 +35,10 @@ from export.dataset import read_settings
 #: The token is taught the recorded disturbance in training (``teach_token``, export.train.TokenTeacher;
 #: since 2026-12-22, models/README.md "An oracle, and a token taught the truth"): it flew better
 #: under DVL dropout, and the bundle's graphs and contract are those of an untaught training.
+#: The estimator estimates the velocity through the water (``estimator_target``; since 2026-12-24,
+#: README "The current carried"): the runtime adds the current it measured with the DVL.
 RECIPE = {"steps": 1500, "estimator_steps": 1500, "outcome_steps": 1500, "batch_size": 64, "width": 384,
-          "token_dim": 96, "teach_token": 1.0}
+          "token_dim": 96, "teach_token": 1.0, "estimator_target": "through_water"}
 #: Blind flights of the first bundle that the shipped one is trained on as well (``--blind``;
 #: models/README.md "Blind flights").
 BLIND_FLIGHTS = 120
