@@ -43,7 +43,7 @@ def trace(task: str, trial: int, truth_program: bool = False, episode_s: float |
                 current_body = quat_to_matrix(t.quat_wxyz).T @ np.asarray(t.current_world_m_s, np.float64)
                 rows.append((t.time_s, *(believed - t.position_ned_m), *t.velocity_body_m_s,
                              *self.planner.velocity_body_m_s, *current_body,
-                             *getattr(self.planner, "current_world_m_s", np.full(3, np.nan)), *t.current_world_m_s))
+                             *self.planner.current_world_m_s, *t.current_world_m_s))
             return None if truth_program else believed
 
     spec = trial_spec(task, trial, "none", True)

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from aquawam_edge import layout as L
+from aquawam_edge.bundle import VELOCITY_FRAMES
 
 _THR = L.StateLayout.thrusters
 _VEL = L.StateLayout.velocity
@@ -195,8 +196,9 @@ class Predictor(Normalised):
         return self.imagine(state, history, actions)
 
 
-#: What a velocity estimator's heads may estimate (EstimatorConfig.target).
-ESTIMATOR_TARGETS = ("over_ground", "through_water")
+#: What a velocity estimator's heads may estimate (EstimatorConfig.target): the frames the runtime
+#: knows, which the exported graph records (aquawam_edge.bundle.VELOCITY_FRAMES).
+ESTIMATOR_TARGETS = VELOCITY_FRAMES
 
 
 @dataclass(frozen=True)
