@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from aquawam_edge.atomic import atomic_write_text, json_finite
+
 
 def goto_ends(folder: Path) -> dict:
     """{n, successes, end_error_m (sorted), quartiles_m} over the run's goto trials."""
@@ -48,8 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         q = "none" if r["quartiles_m"] is None else " / ".join(f"{x:.2f}" for x in r["quartiles_m"])
         print(f"{r['run']}: {r['successes']}/{r['n']} gotos within the 1.0 m ball; end error quartiles {q} m")
     if a.json:
-        with open(a.json, "w", encoding="utf-8") as f:
-            json.dump(out, f)
+        atomic_write_text(a.json, json.dumps(json_finite(out)))
     return 0
 
 
