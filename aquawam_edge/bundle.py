@@ -26,6 +26,10 @@ FORMAT_VERSION = 2
 MANIFEST = "manifest.json"
 #: The element type of every graph input and output (onnxruntime's name for float32).
 IO_TYPE = "tensor(float)"
+#: The predictor graphs a bundle may hold and the runtime can fly (a file's ``dtype``): fp32, or the
+#: fp16 variant export writes for the Orin (f_nom and f_res in float16; IO, normalisation and the
+#: token float32). imagination.networks_from_bundle's ``precision``.
+PRECISIONS = ("float32", "float16")
 MIN_OPSET = 17  #: oldest ai.onnx opset the export may use (issue 4)
 #: How far a candidate command may lie outside COMMAND_LOW/COMMAND_HIGH: as far as the planner's
 #: own input check lets a command be (float32 rounding).

@@ -105,6 +105,20 @@ class GraphContractError(RuntimeStartupError):
         super().__init__(f"graph {name!r}: {what} expected {expected}, found {found}")
 
 
+class PrecisionMismatchError(RuntimeStartupError):
+    """A predictor run at reduced precision (the bundle's fp16 variant, or TensorRT's fp16 engines)
+    differs from the bundle's fp32 graph on the CPU by more than the runtime allows."""
+
+    hint = "fly the fp32 graphs (precision float32, no trt_fp16), or re-export the bundle and check it again"
+
+    def __init__(self, name: str, error_m_s: float, tolerance_m_s: float, detail: str = "") -> None:
+        self.name = name
+        self.error_m_s = error_m_s
+        self.tolerance_m_s = tolerance_m_s
+        super().__init__(f"{name}: predicted velocities differ from the fp32 graph's by up to {error_m_s:.3g} m/s "
+                         f"(allowed {tolerance_m_s:.3g} m/s){detail}")
+
+
 class NotReadyError(RuntimeStartupError):
     """A session was used before its warm-up runs finished."""
 

@@ -17,10 +17,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import BundleError, NotReadyError
-from .bundle import velocity_frame
+from .errors import BundleError, NotReadyError, PrecisionMismatchError
+from .bundle import PRECISIONS, velocity_frame
 from .graph_split import ROWS, split_at_gru, split_at_history
-from .layout import COMMAND_DIM, FULL, HISTORY, VEHICLE, H, K
+from .layout import COMMAND_DIM, FULL, HISTORY, READY_POSE, VEHICLE, H, K, neutral_command
 from .sessions import NO_WARMUP, ManagedSession, SessionConfig, create_session
 from .trust import TrustConfig
 
@@ -30,6 +30,12 @@ if TYPE_CHECKING:  # the planner imports nothing of this module; Networks.planne
 ESTIMATOR_HISTORY_DIM = VEHICLE.dim + COMMAND_DIM  # 32: vehicle state + command, velocity masked inside
 #: Predictor batch shards by default: two cores where there are two (README "Latency").
 DEFAULT_SHARDS = min(2, os.cpu_count() or 1)
+#: The most a predictor at reduced precision (PRECISIONS' float16, or SessionConfig.trt_fp16) may
+#: differ from the bundle's fp32 graph on the CPU, in predicted velocity over the 2-s horizon on the
+#: probe of :func:`check_precision`: a tenth of the predictor's held-out 2-s error (about 1 cm/s).
+PRECISION_TOL_M_S = 1e-3
+#: Candidates the precision check imagines: the bundle library's first ones.
+PRECISION_PROBE = 128
 
 
 class ShardWorker:
@@ -462,6 +468,10 @@ class Networks:
     trust: TrustConfig
     #: The amortized action heads by state width, when the bundle has them (an ablation bundle).
     amortized: dict[int, OnnxActionHead] | None = None
+    #: The predictors' graphs (PRECISIONS), and where they run at reduced precision (fp16 graphs or
+    #: TensorRT fp16 engines) the measured check_precision difference (m/s) per state width.
+    precision: str = "float32"
+    precision_error_m_s: dict[int, float] | None = None
 
     def planner(self, config: PlannerConfig | None = None) -> Planner:
         """Algorithm 1 over these networks, with ``config`` (default PlannerConfig()) but the bundle's
@@ -486,6 +496,38 @@ class Networks:
         return replace(config or PlannerConfig(), trust=self.trust)
 
 
+def precision_probe(state_dim: int, library: np.ndarray, n: int = PRECISION_PROBE):
+    """(state (S,), history (16, S+13), actions (B, 20, 13)): a level hull hovering at 5 m depth and
+    3 m altitude, the arm in its ready pose, its history that state with a neutral command, and the
+    first ``n`` play snippets of the bundle's library (commands the cruise flies)."""
+    s = np.zeros(state_dim, np.float32)
+    s[FULL.accel] = (0.0, 0.0, -9.80665)
+    s[FULL.depth], s[FULL.altitude] = 5.0, 3.0
+    if state_dim == FULL.dim:
+        s[FULL.joint_pos] = READY_POSE
+    history = np.tile(np.concatenate([s, neutral_command().astype(np.float32)]), (HISTORY, 1))
+    return s, history, np.ascontiguousarray(library[:n], np.float32)
+
+
+def check_precision(pred: OnnxPredictor, reference: OnnxPredictor, library: np.ndarray,
+                    tolerance_m_s: float = PRECISION_TOL_M_S) -> float:
+    """The largest difference in predicted velocity (m/s) between ``pred`` (reduced precision) and
+    ``reference`` (the fp32 graph on the CPU) on :func:`precision_probe`; PrecisionMismatchError when
+    it exceeds ``tolerance_m_s`` or either prediction is not finite."""
+    state, history, actions = precision_probe(pred.state_dim, library, min(PRECISION_PROBE, pred.max_batch,
+                                                                           reference.max_batch))
+    got = pred.imagine(state, history, actions)[..., FULL.velocity].copy()
+    want = reference.imagine(state, history, actions)[..., FULL.velocity]
+    name = pred.session.name
+    if not (np.isfinite(got).all() and np.isfinite(want).all()):
+        raise PrecisionMismatchError(name, float("inf"), tolerance_m_s, " (a prediction is not finite)")
+    err = float(np.abs(got - want).max())
+    if not err <= tolerance_m_s:
+        raise PrecisionMismatchError(name, err, tolerance_m_s, f" on {actions.shape[0]} candidates of the "
+                                     "bundle's library from a level hover")
+    return err
+
+
 def trust_from_manifest(manifest: dict) -> TrustConfig:
     """The trust statistic of a bundle: its velocity scale (``velocity_std_m_s``, the estimator's
     training std) and, where ``aquawam export --data`` calibrated them on held-out blind windows,
@@ -498,7 +540,8 @@ def trust_from_manifest(manifest: dict) -> TrustConfig:
 
 def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_batch: int = 256,
                          warmup_batch: int = 128, token_split: bool = True,
-                         shards: int = DEFAULT_SHARDS, history_prefix: bool = True) -> Networks:
+                         shards: int = DEFAULT_SHARDS, history_prefix: bool = True,
+                         precision: str = "float32", precision_tol_m_s: float = PRECISION_TOL_M_S) -> Networks:
     """Sessions for a verified bundle (aquawam_edge.bundle.Bundle: ``model_path(role, state_dim)``,
     ``candidates`` [N, 20, 13], ``manifest``), all through sessions.create_session.
 
@@ -508,21 +551,29 @@ def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_ba
     one ahead of time (OnnxPredictor.prepare_history, Planner.prepare). shards: the predictors' batch
     shards (OnnxPredictor), with config.intra_op_threads = 1 one core each. config.warmup_runs must
     be ≥ 1: these sessions are the decisions' (a session never warmed up is not ready, so 0 would
-    fail at the first decision instead of here)."""
+    fail at the first decision instead of here).
+
+    precision: the predictors' graphs, "float32" or the bundle's "float16" variant (PRECISIONS; the
+    estimator and the outcome head are fp32 only). At reduced precision (float16, or config.trt_fp16,
+    which lets TensorRT build fp16 engines of any graph) each predictor is checked at start-up
+    against the bundle's fp32 graph run on the CPU (check_precision, within ``precision_tol_m_s``):
+    a mismatch stops the start with PrecisionMismatchError, before any decision is made."""
     if config.warmup_runs < 1:
         raise ValueError(f"networks_from_bundle: warmup_runs must be >= 1 for the decisions' sessions, "
                          f"got {config.warmup_runs}")
+    if precision not in PRECISIONS:
+        raise ValueError(f"networks_from_bundle: precision must be one of {PRECISIONS}, got {precision!r}")
 
-    def graph(role: str, dim: int) -> bytes:  # the verified bytes (Bundle.model_bytes), read once
+    def graph(role: str, dim: int, dtype: str = "float32") -> bytes:  # the verified bytes (Bundle.model_bytes)
         read = getattr(bundle, "model_bytes", None)
-        return read(role, dim) if read is not None else Path(bundle.model_path(role, dim)).read_bytes()
+        return read(role, dim, dtype) if read is not None else Path(bundle.model_path(role, dim, dtype)).read_bytes()
 
     def make(role: str, dim: int, free: int, data: bytes | None = None):
         return create_session(graph(role, dim) if data is None else data, config, name=f"{role}_{dim}",
                               warmup_free_dim=free)
 
     def predictor(dim: int, free: int) -> OnnxPredictor:
-        data = graph("predictor", dim)
+        data = graph("predictor", dim, precision)
         pred = OnnxPredictor(make("predictor", dim, free, data), dim, max_batch, shards=shards)
         if token_split:
             split = token_split_sessions(data, config, f"predictor_{dim}", gru=history_prefix)
@@ -535,9 +586,26 @@ def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_ba
 
     heads = {f.state_dim: OnnxActionHead(make("amortized_policy", f.state_dim, 1), f.state_dim)
              for f in bundle.files.values() if f.role == "amortized_policy" and f.dtype == "float32"}
-    return Networks(predictor(VEHICLE.dim, warmup_batch), predictor(FULL.dim, 101),
+    vehicle, full = predictor(VEHICLE.dim, warmup_batch), predictor(FULL.dim, 101)
+    library = np.asarray(bundle.candidates, np.float32)
+    errors = None
+    if precision != "float32" or config.trt_fp16:
+        # The reference: the fp32 graph, whole, on the CPU (one warm-up run; dropped after the check).
+        cpu = replace(config, providers=("CPUExecutionProvider",), trt_fp16=False, warmup_runs=1)
+        errors = {}
+        try:
+            for pred in (vehicle, full):
+                n = min(PRECISION_PROBE, library.shape[0])
+                ref = OnnxPredictor(create_session(graph("predictor", pred.state_dim), cpu, warmup_free_dim=n,
+                                                   name=f"predictor_{pred.state_dim}_fp32_reference"), pred.state_dim, n)
+                errors[pred.state_dim] = check_precision(pred, ref, library, precision_tol_m_s)
+        except BaseException:
+            vehicle.close()  # their shard threads: nothing of a refused start keeps running
+            full.close()
+            raise
+    return Networks(vehicle, full,
                     OnnxEstimator(make("estimator", VEHICLE.dim, 1),
                                   velocity_frame(bundle.manifest) == "through_water"),
                     OnnxOutcome(make("outcome", FULL.dim, K)),
-                    np.asarray(bundle.candidates, np.float32), trust_from_manifest(bundle.manifest),
-                    heads or None)
+                    library, trust_from_manifest(bundle.manifest),
+                    heads or None, precision, errors)

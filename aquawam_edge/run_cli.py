@@ -25,6 +25,7 @@ import numpy as np
 from aquawam_edge import layout
 from aquawam_edge.atomic import atomic_write_text, json_finite
 from aquawam_edge.budgets import Health, LatencyMonitor
+from aquawam_edge.bundle import PRECISIONS
 from aquawam_edge.cli_args import count, host_port, positive_float, positive_int, seconds, unwritable_file
 from aquawam_edge.deadreckon import BlindPosition
 from aquawam_edge.errors import AquawamError
@@ -293,33 +294,36 @@ class ProgramSource(_PlannerSource):
         return self._plan(d, release(d.commands, step), started, then=release(d.plan[layout.K:], step))
 
 
-def _planner(bundle: str | os.PathLike, v_max_m_s: float, shards: int | None = None) -> Planner:
+def _planner(bundle: str | os.PathLike, v_max_m_s: float, shards: int | None = None,
+             precision: str = "float32") -> Planner:
     from dataclasses import replace
 
     from aquawam_edge.bundle import load_bundle
     from aquawam_edge.imagination import DEFAULT_SHARDS, networks_from_bundle
 
-    nets = networks_from_bundle(load_bundle(bundle), shards=DEFAULT_SHARDS if shards is None else shards)
+    nets = networks_from_bundle(load_bundle(bundle), shards=DEFAULT_SHARDS if shards is None else shards,
+                                precision=precision)
     base = PlannerConfig()
     return nets.planner(replace(base, score=replace(base.score, v_max_m_s=v_max_m_s)))
 
 
 def build_source(bundle: str | os.PathLike, waypoints, v_max_m_s: float = 0.25,
-                 shards: int | None = None) -> RuntimeSource:
+                 shards: int | None = None, precision: str = "float32") -> RuntimeSource:
     """Load and verify the bundle, build its sessions once, and wrap the planner (``shards``: the
-    predictors' batch shards, imagination.OnnxPredictor; None = DEFAULT_SHARDS)."""
-    return RuntimeSource(_planner(bundle, v_max_m_s, shards), WaypointGoal(waypoints, v_max_m_s))
+    predictors' batch shards, imagination.OnnxPredictor; None = DEFAULT_SHARDS; ``precision``: the
+    predictors' graphs, bundle.PRECISIONS, checked against the fp32 ones at start-up)."""
+    return RuntimeSource(_planner(bundle, v_max_m_s, shards, precision), WaypointGoal(waypoints, v_max_m_s))
 
 
 def build_program_source(bundle: str | os.PathLike, task: str, trial: int = 0,
-                         shards: int | None = None) -> ProgramSource:
+                         shards: int | None = None, precision: str = "float32") -> ProgramSource:
     """The bundle's planner and the program of benchmark trial (``task``, ``trial``) (its sub-goals;
     v_max of the first, as the in-process policy)."""
     from sim.tasks.program import TaskProgram
     from sim.tasks.worlds import trial_spec
 
     spec = trial_spec(task, trial)
-    planner = _planner(bundle, spec.subgoals[0].rule.v_max_m_s, shards)
+    planner = _planner(bundle, spec.subgoals[0].rule.v_max_m_s, shards, precision)
     return ProgramSource(planner, TaskProgram(spec.subgoals, gripper_offset_body_m=planner.config.gripper_in_body_m))
 
 
@@ -369,6 +373,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shards", type=positive_int, default=None,
                    help="cores each imagine() uses: the predictors' batch shards (default: 2 where there are "
                         "2 cores; 1 leaves a core to the autopilot or a simulator on the same computer)")
+    p.add_argument("--precision", choices=PRECISIONS, default="float32",
+                   help="the predictors' graphs: float32, or the bundle's float16 variant (for a GPU; checked "
+                        "against the fp32 graphs on the CPU at start-up, which refuses a mismatch)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -400,11 +407,12 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"aquawam run: --json {args.json}: not a file path that can be written")  # before flying
     try:  # what an operator can get wrong: the bundle, the task, the key, the vehicle's address
         if args.task is not None:
-            source = build_program_source(args.bundle, args.task, args.trial or 0, args.shards)
+            source = build_program_source(args.bundle, args.task, args.trial or 0, args.shards, args.precision)
             config = BridgeConfig(command=CommandConfig(mode=args.mode or "thrusters"), depth=depth,
                                   telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ)
         else:
-            source = build_source(args.bundle, args.waypoint, 0.25 if args.v_max is None else args.v_max, args.shards)
+            source = build_source(args.bundle, args.waypoint, 0.25 if args.v_max is None else args.v_max, args.shards,
+                                  args.precision)
             config = BridgeConfig(command=CommandConfig(mode=args.mode or "pilot"), depth=depth)
         dvl = None if dvl_at is None else DvlClient(*dvl_at)
         bridge = Bridge(Link(link_config), source, config, dvl=dvl)

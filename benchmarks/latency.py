@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from aquawam_edge.atomic import atomic_write_text
+from aquawam_edge.bundle import PRECISIONS
 from aquawam_edge.cli_args import count, nonnegative_float, positive_int, unwritable_file
 from aquawam_edge.layout import (COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, FULL, HISTORY, READY_POSE, VEHICLE, H, K,
                                  neutral_command)
@@ -79,6 +80,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "intra-op thread each (OnnxPredictor shards; default: --threads); 1 with --threads N "
                         "uses an intra-op pool of N threads instead")
     p.add_argument("--batches", type=positive_int, nargs="+", default=list(BATCHES), help="imagine() batch sizes")
+    p.add_argument("--precision", choices=PRECISIONS, default="float32",
+                   help="the predictors' graphs onnxruntime runs: float32, or the bundle's float16 variant "
+                        "(checked against the fp32 graphs at start-up; torch eager runs the fp32 ones)")
     p.add_argument("--no-torch", action="store_true", help="skip the PyTorch eager column")
     p.add_argument("--no-token-split", action="store_true",
                    help="run the predictors as whole graphs (token recomputed in every imagine call)")
@@ -259,15 +263,15 @@ def _planner(vehicle, full, nets, outcome):
     return Planner(vehicle, full, nets.library, nets.estimator, outcome, PlannerConfig(trust=nets.trust))
 
 
-def _decision_gflop(bundle, n_cruise: int, n_pulse: int) -> dict[str, float | None]:
+def _decision_gflop(bundle, n_cruise: int, n_pulse: int, dtype: str = "float32") -> dict[str, float | None]:
     """GFLOP of each decision's candidate rows (machine.predictor_flops' per_candidate): the cruise
     decision's two rounds of ``n_cruise`` on the vehicle predictor, the pulse decision's ``n_pulse`` on
     the full one. Their tokens are left out (most of each runs between decisions, from the prepared
     rows), as is the rest of a decision's work, so a decision's rate is the least its GEMMs ran at
     and its floor at the machine's peak is gflop / peak; None without the ``onnx`` package."""
     calls = H // K
-    cruise = predictor_flops(bundle.model_path("predictor", VEHICLE.dim), n_cruise, calls)
-    pulse = predictor_flops(bundle.model_path("predictor", FULL.dim), n_pulse, calls)
+    cruise = predictor_flops(bundle.model_path("predictor", VEHICLE.dim, dtype), n_cruise, calls)
+    pulse = predictor_flops(bundle.model_path("predictor", FULL.dim, dtype), n_pulse, calls)
     return {"cruise_decision": 2 * cruise["per_candidate"] / 1e9 if cruise else None,
             "pulse_decision": pulse["per_candidate"] / 1e9 if pulse else None}
 
@@ -300,10 +304,12 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         peak = matmul_peak_gflops(args.threads, reps=3 if args.quick else 5)  # before the runtime's sessions
         config = SessionConfig(intra_op_threads=intra, inter_op_threads=1)
         nets = networks_from_bundle(bundle, config, max_batch=max(batches), token_split=not args.no_token_split,
-                                    shards=args.shards, history_prefix=not args.no_history_prefix)
+                                    shards=args.shards, history_prefix=not args.no_history_prefix,
+                                    precision=args.precision)
         twins, torch_note, parity_errs = (None, "torch eager skipped (--no-torch)", {}) if args.no_torch else \
             _torch_networks(bundle, nets, args.threads, not args.no_history_prefix)
-        flops = {b: predictor_flops(bundle.model_path("predictor", VEHICLE.dim), b, H // K) for b in batches}
+        flops = {b: predictor_flops(bundle.model_path("predictor", VEHICLE.dim, args.precision), b, H // K)
+                 for b in batches}
 
         ort_planner = _planner(nets.vehicle, nets.full, nets, nets.outcome)
         torch_planner = _planner(twins["vehicle"], twins["full"], nets, twins["outcome"]) if twins else None
@@ -312,7 +318,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         n_pulse = 1 + ort_planner.pulses.config.per_direction * ort_planner.pulses.select_directions(
             pulse.state[FULL.object_pos] - (0.0, 0.0, ort_planner.config.pulse_score.target_above_m),
             pulse.state[FULL.velocity])
-        decision_gflop = _decision_gflop(bundle, ort_planner.config.cruise.n_candidates, int(n_pulse))
+        decision_gflop = _decision_gflop(bundle, ort_planner.config.cruise.n_candidates, int(n_pulse), args.precision)
         for planner in filter(None, (ort_planner, torch_planner)):
             for observations, mode in ((cruises, "cruise"), (pulses, "pulse")):
                 for obs in observations:
@@ -413,6 +419,9 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             "imagine_flops": {str(b): f for b, f in flops.items()},
             "machine": machine,
             "providers": list(nets.vehicle.session.providers),
+            "precision": nets.precision,
+            # the fp16 predictors' largest difference from the fp32 graphs at start-up (m/s), per state width
+            "precision_error_m_s": {str(k): v for k, v in (nets.precision_error_m_s or {}).items()} or None,
             "token_split": nets.vehicle.token_split is not None,
             "history_prefix": nets.vehicle.gru_split is not None,
             "history_prefix_note": nets.vehicle.history_prefix_note,
@@ -450,7 +459,11 @@ def table(doc: dict) -> str:
                 if doc.get("part_speed") and th.get("shards", 1) > 1 else "")
              + f"; token split {doc['token_split']}, history prefix {doc.get('history_prefix')}; "
              f"{doc['torch_eager']['note']}",
-             f"bundle: {doc['bundle']['source']}; {doc['runs']} runs after {doc['warmup']} warm-up, interleaved"
+             f"bundle: {doc['bundle']['source']}, predictors {doc.get('precision', 'float32')}"
+             + (" (velocity within {} m/s of the fp32 graphs)".format(
+                 " / ".join(f"{v:.1e}" for v in doc["precision_error_m_s"].values()))
+                if doc.get("precision_error_m_s") else "")
+             + f"; {doc['runs']} runs after {doc['warmup']} warm-up, interleaved"
              f"{' in blocks of ' + str(doc['block']) if doc.get('block', 1) > 1 else ''}, {doc['gap_ms']} ms apart",
              f"fp32 matmul peak {doc['matmul_peak_gflops']:.0f} GFLOP/s ({doc['matmul']['size']}^3; "
              + "; ".join(f"{when} numpy {m['numpy']:.0f}" + (f", torch {m['torch']:.0f}" if "torch" in m else "")

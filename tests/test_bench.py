@@ -103,6 +103,7 @@ def test_bench_json_records_peak_flops_machine_providers_and_threads(bench):
     b128 = doc["workloads"]["imagine_b128"]
     assert b128["peak_fraction"] == pytest.approx(b128["gflops"] / doc["matmul_peak_gflops"])
     assert doc["providers"] == ["CPUExecutionProvider"]
+    assert doc["precision"] == "float32" and doc["precision_error_m_s"] is None  # fp32 on the CPU: nothing checked
     assert doc["threads"]["intra_op"] >= 1 and doc["threads"]["global_pool"]
     assert {"cpu", "cpu_id", "onnxruntime", "numpy", "torch", "python"} <= set(doc["machine"])
     assert doc["torch_eager"]["available"] and max(doc["torch_eager"]["parity_max_abs"].values()) < 1e-3
