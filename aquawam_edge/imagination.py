@@ -20,7 +20,7 @@ import numpy as np
 from .errors import BundleError, NotReadyError, PrecisionMismatchError
 from .bundle import PRECISIONS, velocity_frame
 from .graph_split import ROWS, split_at_gru, split_at_history
-from .layout import COMMAND_DIM, FULL, HISTORY, READY_POSE, VEHICLE, H, K, neutral_command
+from .layout import COMMAND_DIM, FULL, HISTORY, VEHICLE, H, K, hover_state, steady_history
 from .sessions import NO_WARMUP, ManagedSession, SessionConfig, create_session
 from .trust import TrustConfig
 
@@ -500,13 +500,8 @@ def precision_probe(state_dim: int, library: np.ndarray, n: int = PRECISION_PROB
     """(state (S,), history (16, S+13), actions (B, 20, 13)): a level hull hovering at 5 m depth and
     3 m altitude, the arm in its ready pose, its history that state with a neutral command, and the
     first ``n`` play snippets of the bundle's library (commands the cruise flies)."""
-    s = np.zeros(state_dim, np.float32)
-    s[FULL.accel] = (0.0, 0.0, -9.80665)
-    s[FULL.depth], s[FULL.altitude] = 5.0, 3.0
-    if state_dim == FULL.dim:
-        s[FULL.joint_pos] = READY_POSE
-    history = np.tile(np.concatenate([s, neutral_command().astype(np.float32)]), (HISTORY, 1))
-    return s, history, np.ascontiguousarray(library[:n], np.float32)
+    s = hover_state(state_dim)
+    return s, steady_history(s), np.ascontiguousarray(library[:n], np.float32)
 
 
 def check_precision(pred: OnnxPredictor, reference: OnnxPredictor, library: np.ndarray,

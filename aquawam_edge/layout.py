@@ -132,6 +132,27 @@ VEHICLE = StateLayout(VEHICLE_CHANNELS)
 FULL = StateLayout(VEHICLE_CHANNELS + ARM_CHANNELS)
 
 
+#: Standard gravity (m/s²): what a level IMU at rest reads as specific force, upward (−z in FRD).
+STANDARD_GRAVITY_M_S2 = 9.80665
+
+
+def hover_state(dim: int = FULL.dim, depth_m: float = 5.0, altitude_m: float = 3.0) -> np.ndarray:
+    """s_t (dim,) float32 of a level hull at rest: its IMU reading gravity, at ``depth_m`` and
+    ``altitude_m``, thrusters at zero, at 35 dims the arm still in its ready pose and no object."""
+    s = np.zeros(layout_for(dim).dim, np.float32)
+    s[FULL.accel] = (0.0, 0.0, -STANDARD_GRAVITY_M_S2)
+    s[FULL.depth], s[FULL.altitude] = depth_m, altitude_m
+    if dim == FULL.dim:
+        s[FULL.joint_pos] = READY_POSE
+    return s
+
+
+def steady_history(state: np.ndarray) -> np.ndarray:
+    """The history (HISTORY, S + 13) float32 of a hull that has been in ``state`` under the neutral
+    command for all of it."""
+    return np.tile(np.concatenate([np.asarray(state, np.float32), neutral_command()]), (HISTORY, 1))
+
+
 def layout_for(dim: int) -> StateLayout:
     """The layout of a ``dim``-dimensional state; raises for any other width."""
     for lay in (VEHICLE, FULL):

@@ -50,8 +50,8 @@ import numpy as np
 from aquawam_edge.atomic import atomic_write_text
 from aquawam_edge.bundle import PRECISIONS
 from aquawam_edge.cli_args import count, nonnegative_float, positive_int, unwritable_file
-from aquawam_edge.layout import (COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, FULL, HISTORY, READY_POSE, VEHICLE, H, K,
-                                 neutral_command)
+from aquawam_edge.layout import (COMMAND_DIM, COMMAND_HIGH, COMMAND_LOW, FULL, HISTORY, VEHICLE, H, K, hover_state,
+                                 steady_history)
 from benchmarks.machine import machine_info, matmul_peak_gflops, predictor_flops
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,7 +61,6 @@ ALONE = ("cruise_decision", "pulse_decision", "imagine_b128")
 RUNS, WARMUP = 200, 20
 QUICK_RUNS, QUICK_WARMUP = 20, 3
 PARITY_TOL = 1e-3  #: max |onnxruntime − torch| over imagine(), state units, for the torch column to count
-GRAVITY_M_S2 = 9.80665
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -134,17 +133,13 @@ def scene(object_visible: bool) -> "Observation":  # noqa: F821
     enter (δ/‖δ‖, three axes, braking): 1 + 5 · 20 = 101 candidates."""
     from aquawam_edge.planner import Observation
 
-    s = np.zeros(FULL.dim, np.float32)
-    s[FULL.accel] = (0.0, 0.0, -GRAVITY_M_S2)
-    s[FULL.depth], s[FULL.altitude] = 5.0, 3.0
-    s[FULL.joint_pos] = READY_POSE
+    s = hover_state(FULL.dim)
     if object_visible:
         s[FULL.velocity] = (0.02, 0.01, 0.0)
         s[FULL.object_pos] = (0.05, 0.02, 0.03)
     else:
         s[FULL.velocity] = (0.1, 0.0, 0.0)
-    history = np.tile(np.concatenate([s, neutral_command()]), (HISTORY, 1)).astype(np.float32)
-    return Observation(state=s, history=history, attitude_rad=np.zeros(3),
+    return Observation(state=s, history=steady_history(s), attitude_rad=np.zeros(3),
                        goal_velocity_body_m_s=np.array([0.0, 0.0, 0.0] if object_visible else [0.2, 0.0, 0.0]),
                        object_visible=object_visible)
 
