@@ -5,8 +5,11 @@ Facts follow ArduSub 4.x (``ArduSub/joystick.cpp``, ``mode_manual.cpp``, ``GCS_M
 base_mode bits of §10 are those of ``GCS_MAVLINK_Sub::base_mode()`` on ArduPilot's master branch
 (stabilize, manual input and custom mode always; guided in AUTO/GUIDED/CIRCLE/POSHOLD; armed).
 Its ``handle_message`` counts a MANUAL_CONTROL from the GCS as a GCS heartbeat and as pilot
-input, an RC_CHANNELS_OVERRIDE as pilot input only, so a companion that drives by override must
-send its own HEARTBEAT to keep the GCS failsafe away (the bridge sends one at 2 Hz).
+input; an RC_CHANNELS_OVERRIDE from the GCS is pilot input there and GCS traffic in ArduPilot's
+``GCS_MAVLINK::handle_rc_channels_override`` (``sysid_mygcs_seen``; DESIGN.md §10 names only
+MANUAL_CONTROL). So while the companion sends control, neither failsafe of the autopilot can act: it
+must stop sending control for them to (DESIGN.md §11 item 1), and it sends its own HEARTBEAT (2 Hz)
+so that the GCS failsafe stays away while it sends none.
 The last section is this project's own vehicle configuration (aux servo outputs of the arm).
 """
 

@@ -376,7 +376,9 @@ class ArduSubEmulator:
         return []
 
     def _gcs_seen(self, now: float) -> None:
-        """MANUAL_CONTROL: pilot input and a GCS heartbeat at once (ArduSub's GCS_MAVLINK_Sub::handle_message)."""
+        """MANUAL_CONTROL or RC_CHANNELS_OVERRIDE from the GCS: pilot input and GCS traffic at once
+        (ArduSub's GCS_MAVLINK_Sub::handle_message; the override's sysid_mygcs_seen is in
+        GCS_MAVLINK::handle_rc_channels_override)."""
         self._last_gcs_s = now
         self._last_pilot_s = now
 
@@ -397,9 +399,12 @@ class ArduSubEmulator:
                 self._ovr[ch - 1], self._ovr_t[ch - 1] = value, now
             elif action is A.OverrideAction.RELEASE:
                 self._ovr[ch - 1], self._ovr_t[ch - 1] = 0, -math.inf
-        # Pilot input, not a GCS heartbeat: ArduSub refreshes only last_pilot_input_ms for an override,
-        # so a companion that sends overrides and no HEARTBEAT still meets the GCS failsafe.
-        self._last_pilot_s = now
+        # Pilot input and GCS traffic at once, as MANUAL_CONTROL: ArduSub's handler refreshes
+        # last_pilot_input_ms, and ArduPilot's GCS_MAVLINK::handle_rc_channels_override ends with
+        # sysid_mygcs_seen(), the time Sub::failsafe_gcs_check reads (ArduSub 3.x set last_heartbeat_ms
+        # there instead). So a companion that keeps sending overrides, neutral ones too, holds off
+        # both failsafes: to let them act it must stop sending control (DESIGN.md §11 item 1).
+        self._gcs_seen(now)
 
     def _param_named(self, raw_id: bytes | str) -> str | None:
         name = raw_id.decode(errors="replace") if isinstance(raw_id, bytes) else str(raw_id)

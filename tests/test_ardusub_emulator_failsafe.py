@@ -71,17 +71,34 @@ def test_manual_control_counts_as_gcs_heartbeat():
     assert emu.armed and not emu.failsafe.gcs
 
 
-def test_rc_override_is_pilot_input_but_not_a_gcs_heartbeat():
-    # ArduSub: RC_CHANNELS_OVERRIDE refreshes last_pilot_input_ms only; the GCS failsafe wants a
-    # HEARTBEAT (or MANUAL_CONTROL) from the GCS system id.
+def test_rc_override_counts_as_gcs_traffic_and_pilot_input():
+    # ArduSub: RC_CHANNELS_OVERRIDE from the GCS refreshes last_pilot_input_ms (its handler) and the
+    # GCS-seen time the GCS failsafe reads (GCS_MAVLINK::handle_rc_channels_override): overrides
+    # alone, no HEARTBEAT, hold off both failsafes, neutral ones too.
     emu, clock = _armed()
     _send(emu, F.gcs_heartbeat())
-    start = clock()
-    while clock() - start < 4.0 and emu.armed:
-        _send(emu, F.rc_override({5: 1600}))
+    for _ in range(40):  # 4 s of overrides at 10 Hz, longer than both timeouts
+        _send(emu, F.rc_override({5: 1500}))
         emu.update()
         clock.advance(0.1)
-    assert emu.failsafe.gcs and not emu.failsafe.pilot_input and not emu.armed
+    assert emu.armed and not emu.failsafe.gcs and not emu.failsafe.pilot_input
+    # the GCS timeout then runs from the last override
+    t_last = clock() - 0.1
+    elapsed, _ = _run_until(emu, clock, lambda: not emu.armed, 5.0)
+    assert elapsed is not None and emu.failsafe.gcs
+    assert 2.5 <= clock() - t_last <= 2.5 + STEP_S + 1e-9
+
+
+def test_rc_override_from_another_system_is_not_gcs_traffic():
+    emu, clock = _armed(fs_pilot_input=0)
+    _send(emu, F.gcs_heartbeat())
+    stranger = F.as_from(F.rc_override({5: 1600}), sysid=42)  # not SYSID_MYGCS: ignored whole
+    start = clock()
+    while clock() - start < 4.0 and emu.armed:
+        emu.handle(stranger)
+        emu.update()
+        clock.advance(0.1)
+    assert emu.failsafe.gcs and not emu.armed
     assert 2.5 <= clock() - start <= 2.7
 
 

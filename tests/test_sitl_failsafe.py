@@ -44,9 +44,9 @@ def _ticks_until(sitl, predicate, limit_s: float) -> float | None:
 
 
 @pytest.mark.parametrize("emulator, timeout_s, since", [
-    # GCS heartbeat lost → FS_GCS_ENABLE default: disarm. Timed from the companion's last HEARTBEAT:
-    # its RC overrides are pilot input, not heartbeats (ArduSub).
-    (EmulatorConfig(), 2.5, "heartbeat"),
+    # GCS traffic lost → FS_GCS_ENABLE default: disarm. Timed from the companion's last HEARTBEAT or
+    # RC override, whichever came later: an override from the GCS counts as GCS traffic (ArduSub).
+    (EmulatorConfig(), 2.5, "gcs"),
     (EmulatorConfig(fs_gcs_enable=0), 3.0, "tick"),  # pilot input lost (FS_PILOT_TIMEOUT default)
     (EmulatorConfig(fs_gcs_enable=0, fs_pilot_timeout_s=1.0), 1.0, "tick"),  # a configured timeout
 ], ids=["gcs_heartbeat", "pilot_input", "pilot_input_1s"])
@@ -54,7 +54,7 @@ def test_bridge_killed_sitl_goes_neutral_then_disarms_within_timeout(emulator, t
     with make_sitl(emulator=emulator) as sitl:
         bridge, ls = _fly(sitl, GotoPilot(FAR))
         # the bridge's last tick (its last override), or its last HEARTBEAT, at the SITL time handled
-        t_last = bridge.log[-1].t_s if since == "tick" else bridge.heartbeats_sent_s[-1]
+        t_last = bridge.log[-1].t_s if since == "tick" else max(bridge.log[-1].t_s, bridge.heartbeats_sent_s[-1])
         ls.ticking = False
         # killed: no close() (which would send neutral), no more heartbeats, no more commands
         bridge.worker.close()

@@ -73,9 +73,9 @@ def test_bridge_process_killed_realtime_sitl_disarms_after_its_gcs_timeout():
             t_last = sitl.last_rx_s["companion"]
             assert not sitl.emulator.armed and np.all(sitl.emulator.thruster_outputs() == 0)
             # real time on a shared machine: the bound is loose here; lock-step tests hold +100 ms. The
-            # timeout runs from the last HEARTBEAT (overrides are pilot input, not heartbeats), at most
-            # one companion heartbeat period (0.5 s) before the last frame.
-            assert 2.5 - 0.5 - 0.05 <= t_disarm - t_last <= 2.5 + 0.5
+            # timeout runs from the last GCS traffic, a HEARTBEAT or an RC override (ArduSub counts both),
+            # at most one of the companion's 10 Hz ticks before its last frame.
+            assert 2.5 - 0.1 - 0.05 <= t_disarm - t_last <= 2.5 + 0.5
             assert "gcs" in sitl.emulator.failsafe.events
         finally:
             if proc.poll() is None:

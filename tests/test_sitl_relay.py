@@ -27,12 +27,12 @@ def test_link_cut_by_relay_trips_both_failsafes():
             relay.cut = True
             armed_until = []
             ls.run(3.5, on_step=lambda: armed_until.append((sitl.clock(), sitl.emulator.armed)))
-            # vehicle side: GCS heartbeat lost 2.5 s → disarm. The RC overrides that crossed until the cut
-            # are pilot input, not heartbeats (ArduSub), so the clock runs from the last HEARTBEAT, at
-            # most one companion heartbeat period before the cut.
+            # vehicle side: GCS traffic lost 2.5 s → disarm. The RC overrides that crossed until the cut
+            # count as GCS traffic (ArduSub), so the clock runs from the last of them, at most one of
+            # the companion's ticks before the cut.
             t_disarm = next(t for t, armed in armed_until if not armed)
-            period = bridge.failsafe.config.heartbeat_period_s
-            assert t_cut + 2.5 - period - 1e-9 <= t_disarm <= t_cut + 2.5 + TOL_S + 1e-9
+            tick = bridge.config.period_s
+            assert t_cut + 2.5 - tick - 1e-9 <= t_disarm <= t_cut + 2.5 + TOL_S + 1e-9
             assert "gcs" in sitl.emulator.failsafe.events
             # companion side: telemetry stale → no plan → neutral by 1 s, silent by 2 s
             after = [r for r in bridge.log if r.t_s >= t_cut]
