@@ -38,22 +38,57 @@ PRECISION_TOL_M_S = 1e-3
 PRECISION_PROBE = 128
 
 
+#: The CPUs this process could run on when the module was imported (before any pinning).
+PROCESS_CPUS: frozenset[int] | None = frozenset(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+
+
+def shard_cpus(shards: int, allowed: set[int] | None = None) -> tuple[int, ...] | None:
+    """One CPU for each of ``shards`` shards, the lowest of ``allowed`` (default PROCESS_CPUS), or None
+    where there are fewer, where shards < 2 or where the platform cannot pin a thread."""
+    if shards < 2 or not hasattr(os, "sched_setaffinity"):
+        return None
+    cpus = sorted((PROCESS_CPUS or ()) if allowed is None else allowed)
+    return tuple(cpus[:shards]) if len(cpus) >= shards else None
+
+
+def pin_thread(cpu: int) -> None:
+    """Let the calling thread run on ``cpu`` only (Linux: os.sched_setaffinity(0) sets the calling
+    thread's own mask). OSError where the CPU is not the process's to use."""
+    os.sched_setaffinity(0, {cpu})
+
+
+def free_thread() -> None:
+    """Let the calling thread run on every CPU the process could at start (undo pin_thread)."""
+    if PROCESS_CPUS is not None:
+        os.sched_setaffinity(0, PROCESS_CPUS)
+
+
 class ShardWorker:
     """A persistent thread that runs one call at a time for the caller, who runs its own part meanwhile.
 
     ``start(fn)`` hands ``fn`` over, ``join()`` waits for it and re-raises what it raised. The thread is
     a daemon and sleeps between calls (no spinning: the machine is shared)."""
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, cpu: int | None = None) -> None:
         self._go, self._done = threading.Event(), threading.Event()
         self._fn = None
         self._error: BaseException | None = None
         self.finished_s = 0.0  # perf_counter when the last call ended
         self._closed = False
+        self.cpu = cpu  # the one CPU the thread runs on (pin_thread), or None: wherever the OS puts it
+        self.pin_error = ""  # why it is not on ``cpu`` after all (it then runs unpinned)
+        self._pinned = threading.Event()
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
         self._thread.start()
+        self._pinned.wait()  # pinned (or not asked to be) before the first call
 
     def _loop(self) -> None:
+        if self.cpu is not None:
+            try:
+                pin_thread(self.cpu)
+            except OSError as exc:  # placement only speeds the work up: run unpinned, say why
+                self.pin_error, self.cpu = f"CPU {self.cpu}: {exc}", None
+        self._pinned.set()
         while True:
             self._go.wait()
             self._go.clear()
@@ -95,13 +130,21 @@ class OnnxPredictor:
 
     The cut follows the parts' measured speeds (rows per second from the common start to each
     part's end, a running mean with weight ``balance_rate``): a part on a core that woke late or runs
-    slower gets fewer rows, so the parts end together. ``balance_rate`` 0 keeps equal parts."""
+    slower gets fewer rows, so the parts end together. ``balance_rate`` 0 keeps equal parts.
+
+    cpus: one CPU per shard (shard_cpus), or None. Each worker thread then runs on its own CPU, and
+    the thread that calls imagine() is pinned to cpus[0] by every sharded call (a side effect on the
+    caller's thread, which is why it is asked for: networks_from_bundle's ``pin``; free_thread undoes
+    it; one system call, about a microsecond). A CPU that cannot be had leaves that thread unpinned
+    (ShardWorker.pin_error), never a failed call. Unpinned, Linux may wake a worker on the caller's
+    CPU after the cores have idled (every decision at the vehicle's 0.5 s cadence) and run both parts
+    on one core: a decision then takes about twice as long (README "Latency", "Pinned shards")."""
 
     #: The least and most speed of a part relative to the caller's part that the cut assumes.
     SPEED_RANGE = (1 / 3, 3.0)
 
     def __init__(self, session: ManagedSession, state_dim: int, max_batch: int = 256, shards: int = 1,
-                 min_shard: int = 16, balance_rate: float = 0.25) -> None:
+                 min_shard: int = 16, balance_rate: float = 0.25, cpus: tuple[int, ...] | None = None) -> None:
         if state_dim not in (VEHICLE.dim, FULL.dim):
             raise ValueError(f"state_dim must be {VEHICLE.dim} or {FULL.dim}, got {state_dim}")
         if max_batch < 1:
@@ -110,6 +153,8 @@ class OnnxPredictor:
             raise ValueError(f"shards and min_shard must be >= 1, got {shards}, {min_shard}")
         if not 0 <= balance_rate <= 1:
             raise ValueError(f"balance_rate must be in [0, 1], got {balance_rate}")
+        if cpus is not None and len(cpus) != shards:
+            raise ValueError(f"cpus must name one CPU per shard ({shards}), got {cpus}")
         s = state_dim
         session.expect({"state": (1, s), "history": (1, HISTORY, s + COMMAND_DIM), "actions": (None, H, COMMAND_DIM)},
                        {"states": (None, H, s)})
@@ -128,7 +173,9 @@ class OnnxPredictor:
         self.token_runs = {"whole": 0, "rest": 0}
         self._prefix_rows = 0  # rows of the prepared prefix (prepare_history); 0: none prepared
         self.min_shard = min_shard
-        self._workers = [ShardWorker(f"{session.name}-shard{i}") for i in range(1, shards)]
+        self.cpus = cpus
+        self._workers = [ShardWorker(f"{session.name}-shard{i}", None if cpus is None else cpus[i])
+                         for i in range(1, shards)]
         self.balance_rate = balance_rate
         self.part_speed = np.ones(shards)  # each part's speed relative to the caller's (index 0)
         self._shard_bindings = [session.session.io_binding() for _ in range(shards)]
@@ -180,6 +227,11 @@ class OnnxPredictor:
             self._bind(bindings[0], inputs, acts, out, 0, out.shape[0])
             session.run_with_iobinding(bindings[0])
             return
+        if self.cpus is not None:
+            try:
+                pin_thread(self.cpus[0])
+            except OSError:  # the CPU was taken from the process: the part runs wherever the OS puts it
+                pass
         workers = self._workers[: n - 1]
         started = 0
         t0 = time.perf_counter()
@@ -472,6 +524,8 @@ class Networks:
     #: TensorRT fp16 engines) the measured check_precision difference (m/s) per state width.
     precision: str = "float32"
     precision_error_m_s: dict[int, float] | None = None
+    #: The CPUs the shards are pinned to (networks_from_bundle's ``pin``), or None: not pinned.
+    cpus: tuple[int, ...] | None = None
 
     def planner(self, config: PlannerConfig | None = None) -> Planner:
         """Algorithm 1 over these networks, with ``config`` (default PlannerConfig()) but the bundle's
@@ -536,7 +590,8 @@ def trust_from_manifest(manifest: dict) -> TrustConfig:
 def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_batch: int = 256,
                          warmup_batch: int = 128, token_split: bool = True,
                          shards: int = DEFAULT_SHARDS, history_prefix: bool = True,
-                         precision: str = "float32", precision_tol_m_s: float = PRECISION_TOL_M_S) -> Networks:
+                         precision: str = "float32", precision_tol_m_s: float = PRECISION_TOL_M_S,
+                         pin: bool = False) -> Networks:
     """Sessions for a verified bundle (aquawam_edge.bundle.Bundle: ``model_path(role, state_dim)``,
     ``candidates`` [N, 20, 13], ``manifest``), all through sessions.create_session.
 
@@ -552,7 +607,27 @@ def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_ba
     estimator and the outcome head are fp32 only). At reduced precision (float16, or config.trt_fp16,
     which lets TensorRT build fp16 engines of any graph) each predictor is checked at start-up
     against the bundle's fp32 graph run on the CPU (check_precision, within ``precision_tol_m_s``):
-    a mismatch stops the start with PrecisionMismatchError, before any decision is made."""
+    a mismatch stops the start with PrecisionMismatchError, before any decision is made.
+
+    pin: each shard on its own CPU (shard_cpus; OnnxPredictor's ``cpus``), the thread that makes the
+    decisions on the first; nothing is pinned where the process has fewer CPUs than shards. Both
+    predictors share the CPUs (a decision runs one at a time). ``Networks.cpus`` says what was done."""
+    cpus = shard_cpus(shards) if pin else None
+    if cpus is None:
+        return _build_networks(bundle, config, max_batch, warmup_batch, token_split, shards, history_prefix,
+                               precision, precision_tol_m_s, None)
+    mask = os.sched_getaffinity(0)  # the warm-up's sharded imagines pin the thread that builds: restored
+    try:
+        return _build_networks(bundle, config, max_batch, warmup_batch, token_split, shards, history_prefix,
+                               precision, precision_tol_m_s, cpus)
+    finally:
+        os.sched_setaffinity(0, mask)
+
+
+def _build_networks(bundle, config: SessionConfig, max_batch: int, warmup_batch: int, token_split: bool,
+                    shards: int, history_prefix: bool, precision: str, precision_tol_m_s: float,
+                    cpus: tuple[int, ...] | None) -> Networks:
+    """networks_from_bundle's sessions, made, warmed up and checked, the shards on ``cpus``."""
     if config.warmup_runs < 1:
         raise ValueError(f"networks_from_bundle: warmup_runs must be >= 1 for the decisions' sessions, "
                          f"got {config.warmup_runs}")
@@ -569,7 +644,7 @@ def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_ba
 
     def predictor(dim: int, free: int) -> OnnxPredictor:
         data = graph("predictor", dim, precision)
-        pred = OnnxPredictor(make("predictor", dim, free, data), dim, max_batch, shards=shards)
+        pred = OnnxPredictor(make("predictor", dim, free, data), dim, max_batch, shards=shards, cpus=cpus)
         if token_split:
             split = token_split_sessions(data, config, f"predictor_{dim}", gru=history_prefix)
             if split is not None:
@@ -603,4 +678,4 @@ def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_ba
                                   velocity_frame(bundle.manifest) == "through_water"),
                     OnnxOutcome(make("outcome", FULL.dim, K)),
                     library, trust_from_manifest(bundle.manifest),
-                    heads or None, precision, errors)
+                    heads or None, precision, errors, cpus)

@@ -295,35 +295,36 @@ class ProgramSource(_PlannerSource):
 
 
 def _planner(bundle: str | os.PathLike, v_max_m_s: float, shards: int | None = None,
-             precision: str = "float32") -> Planner:
+             precision: str = "float32", pin: bool = False) -> Planner:
     from dataclasses import replace
 
     from aquawam_edge.bundle import load_bundle
     from aquawam_edge.imagination import DEFAULT_SHARDS, networks_from_bundle
 
     nets = networks_from_bundle(load_bundle(bundle), shards=DEFAULT_SHARDS if shards is None else shards,
-                                precision=precision)
+                                precision=precision, pin=pin)
     base = PlannerConfig()
     return nets.planner(replace(base, score=replace(base.score, v_max_m_s=v_max_m_s)))
 
 
 def build_source(bundle: str | os.PathLike, waypoints, v_max_m_s: float = 0.25,
-                 shards: int | None = None, precision: str = "float32") -> RuntimeSource:
+                 shards: int | None = None, precision: str = "float32", pin: bool = False) -> RuntimeSource:
     """Load and verify the bundle, build its sessions once, and wrap the planner (``shards``: the
     predictors' batch shards, imagination.OnnxPredictor; None = DEFAULT_SHARDS; ``precision``: the
-    predictors' graphs, bundle.PRECISIONS, checked against the fp32 ones at start-up)."""
-    return RuntimeSource(_planner(bundle, v_max_m_s, shards, precision), WaypointGoal(waypoints, v_max_m_s))
+    predictors' graphs, bundle.PRECISIONS, checked against the fp32 ones at start-up; ``pin``: each
+    shard on its own CPU, the thread that decides on the first, networks_from_bundle)."""
+    return RuntimeSource(_planner(bundle, v_max_m_s, shards, precision, pin), WaypointGoal(waypoints, v_max_m_s))
 
 
 def build_program_source(bundle: str | os.PathLike, task: str, trial: int = 0,
-                         shards: int | None = None, precision: str = "float32") -> ProgramSource:
+                         shards: int | None = None, precision: str = "float32", pin: bool = False) -> ProgramSource:
     """The bundle's planner and the program of benchmark trial (``task``, ``trial``) (its sub-goals;
     v_max of the first, as the in-process policy)."""
     from sim.tasks.program import TaskProgram
     from sim.tasks.worlds import trial_spec
 
     spec = trial_spec(task, trial)
-    planner = _planner(bundle, spec.subgoals[0].rule.v_max_m_s, shards, precision)
+    planner = _planner(bundle, spec.subgoals[0].rule.v_max_m_s, shards, precision, pin)
     return ProgramSource(planner, TaskProgram(spec.subgoals, gripper_offset_body_m=planner.config.gripper_in_body_m))
 
 
@@ -376,6 +377,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision", choices=PRECISIONS, default="float32",
                    help="the predictors' graphs: float32, or the bundle's float16 variant (for a GPU; checked "
                         "against the fp32 graphs on the CPU at start-up, which refuses a mismatch)")
+    p.add_argument("--no-pin", action="store_true",
+                   help="leave the shards' threads where the OS puts them (default: each shard on its own CPU, "
+                        "the decision thread on the first; unpinned, Linux may run both on one core after the "
+                        "cores idled between decisions)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -407,12 +412,13 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"aquawam run: --json {args.json}: not a file path that can be written")  # before flying
     try:  # what an operator can get wrong: the bundle, the task, the key, the vehicle's address
         if args.task is not None:
-            source = build_program_source(args.bundle, args.task, args.trial or 0, args.shards, args.precision)
+            source = build_program_source(args.bundle, args.task, args.trial or 0, args.shards, args.precision,
+                                          not args.no_pin)
             config = BridgeConfig(command=CommandConfig(mode=args.mode or "thrusters"), depth=depth,
                                   telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ)
         else:
             source = build_source(args.bundle, args.waypoint, 0.25 if args.v_max is None else args.v_max, args.shards,
-                                  args.precision)
+                                  args.precision, not args.no_pin)
             config = BridgeConfig(command=CommandConfig(mode=args.mode or "pilot"), depth=depth)
         dvl = None if dvl_at is None else DvlClient(*dvl_at)
         bridge = Bridge(Link(link_config), source, config, dvl=dvl)

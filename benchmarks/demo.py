@@ -31,11 +31,12 @@ SETTLE_S = 0.5
 
 
 def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, limit_s: float | None = None,
-                     shards: int | None = None) -> dict:
+                     shards: int | None = None, pin: bool = True) -> dict:
     """Fly ``task`` #``trial`` through the real-time SITL; ``kind``: "goto" (waypoints) or "grasp"
     (the task program with the arm and the object on the wire); ``limit_s``: wall seconds at most
     (None: the trial's episode length, where the judge stops looking); ``shards``: the predictors'
-    batch shards (None: the runtime's default, imagination.DEFAULT_SHARDS)."""
+    batch shards (None: the runtime's default, imagination.DEFAULT_SHARDS); ``pin``: each shard on its own
+    CPU, as `aquawam run` (networks_from_bundle)."""
     from aquawam_edge.run_cli import build_program_source, build_source
     from benchmarks.eval_tasks import plot_trace
     from firmware_bridge.bridge import ARM_TELEMETRY_RATES_HZ, Bridge, BridgeConfig
@@ -50,10 +51,10 @@ def fly_over_mavlink(kind: str, task: str, trial: int, bundle: str, out: Path, l
     limit_s = spec.episode_s if limit_s is None else limit_s
     if kind == "goto":
         source = build_source(bundle, [g.position_ned_m for g in spec.subgoals], spec.subgoals[0].rule.v_max_m_s,
-                              shards)
+                              shards, pin=pin)
         config, done = BridgeConfig(), (lambda: source.goal.done)
     elif kind == "grasp":
-        source = build_program_source(bundle, task, trial, shards=shards)
+        source = build_program_source(bundle, task, trial, shards=shards, pin=pin)
         # thruster passthrough: pilot input rebuilds the planner's 8 values through the mixer, off by
         # up to 0.14 (p90 0.06) within reach, where the jaws' window is ±0.7 cm
         config = BridgeConfig(command=CommandConfig(mode="thrusters"),
@@ -125,6 +126,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out") / "demo")
     p.add_argument("--shards", type=positive_int, default=None,
                    help="cores each imagine() uses: the predictors' batch shards (default: 2 where there are two)")
+    p.add_argument("--no-pin", action="store_true",
+                   help="leave the shards' threads unpinned (default: each on its own CPU, as `aquawam run`)")
 
 
 def _print(name: str, r: dict) -> None:
@@ -162,10 +165,12 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"aquawam demo: --out {args.out}: cannot make the folder ({exc.strerror})") from None
     where = "MAVLink (UDP) + A50 DVL (TCP), real time; a ground station on UDP 14550 sees it"
     print(f"[demo] {args.goto!r} over {where}")
-    goto = fly_over_mavlink("goto", args.goto, args.trial, args.bundle, args.out, args.limit, args.shards)
+    goto = fly_over_mavlink("goto", args.goto, args.trial, args.bundle, args.out, args.limit, args.shards,
+                            not args.no_pin)
     _print("goto", goto)
     print(f"[demo] {args.grasp!r} over {where}; object pose and encoders on MAVLink")
-    grasp = fly_over_mavlink("grasp", args.grasp, args.trial, args.bundle, args.out, args.limit, args.shards)
+    grasp = fly_over_mavlink("grasp", args.grasp, args.trial, args.bundle, args.out, args.limit, args.shards,
+                             not args.no_pin)
     _print("grasp", grasp)
     report = {"goto_over_mavlink": goto, "grasp_over_mavlink": grasp}
     (args.out / "demo.json").write_text(json.dumps(report, indent=1, default=str) + "\n")

@@ -83,6 +83,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the predictors' graphs onnxruntime runs: float32, or the bundle's float16 variant "
                         "(checked against the fp32 graphs at start-up; torch eager runs the fp32 ones)")
     p.add_argument("--no-torch", action="store_true", help="skip the PyTorch eager column")
+    p.add_argument("--no-pin", action="store_true",
+                   help="leave onnxruntime's shard threads unpinned (default: each shard on its own CPU, as "
+                        "`aquawam run`; torch eager and the matmul peak always run unpinned)")
     p.add_argument("--no-token-split", action="store_true",
                    help="run the predictors as whole graphs (token recomputed in every imagine call)")
     p.add_argument("--no-history-prefix", action="store_true",
@@ -281,7 +284,7 @@ def runs_and_warmup(args: argparse.Namespace) -> tuple[int, int]:
 def run_benchmark(args: argparse.Namespace) -> dict:
     """Every workload; returns the JSON document (see the module docstring)."""
     from aquawam_edge.bundle import load_bundle
-    from aquawam_edge.imagination import networks_from_bundle
+    from aquawam_edge.imagination import free_thread, networks_from_bundle
     from aquawam_edge.sessions import SessionConfig, global_thread_pool_sizes
 
     runs, warmup = runs_and_warmup(args)
@@ -300,7 +303,16 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         config = SessionConfig(intra_op_threads=intra, inter_op_threads=1)
         nets = networks_from_bundle(bundle, config, max_batch=max(batches), token_split=not args.no_token_split,
                                     shards=args.shards, history_prefix=not args.no_history_prefix,
-                                    precision=args.precision)
+                                    precision=args.precision, pin=not args.no_pin)
+        def unpinned(fn):
+            """``fn`` with the calling thread first let run on every CPU again (the runtime's shards pin
+            it, --no-pin aside): torch eager and the matmul peak run as they would without the
+            runtime, their own pools following the caller's mask."""
+            def call(*a, **k):
+                free_thread()
+                return fn(*a, **k)
+            return call
+
         twins, torch_note, parity_errs = (None, "torch eager skipped (--no-torch)", {}) if args.no_torch else \
             _torch_networks(bundle, nets, args.threads, not args.no_history_prefix)
         flops = {b: predictor_flops(bundle.model_path("predictor", VEHICLE.dim, args.precision), b, H // K)
@@ -325,16 +337,19 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         st, hist = cruise.state[: VEHICLE.dim].copy(), np.concatenate(
             [cruise.history[:, : VEHICLE.dim], cruise.history[:, FULL.dim:]], axis=1)
         workloads: dict[str, tuple] = {
-            "cruise_decision": (cycling(ort_planner, cruises), cycling(torch_planner, cruises) if torch_planner else None),
-            "pulse_decision": (cycling(ort_planner, pulses), cycling(torch_planner, pulses) if torch_planner else None),
+            "cruise_decision": (cycling(ort_planner, cruises),
+                                unpinned(cycling(torch_planner, cruises)) if torch_planner else None),
+            "pulse_decision": (cycling(ort_planner, pulses),
+                               unpinned(cycling(torch_planner, pulses)) if torch_planner else None),
         }
         for b in batches:
             acts = (COMMAND_LOW + rng.uniform(size=(b, H, COMMAND_DIM)) * (COMMAND_HIGH - COMMAND_LOW)).astype(np.float32)
             workloads[f"imagine_b{b}"] = ((lambda a=acts: nets.vehicle.imagine(st, hist, a)),
-                                          (lambda a=acts: twins["vehicle"].imagine(st, hist, a)) if twins else None)
+                                          unpinned(lambda a=acts: twins["vehicle"].imagine(st, hist, a)) if twins else None)
 
         # After each decision the runtime prepares the next (Planner.prepare, untimed here as there).
-        prepares = {"onnxruntime": ort_planner.prepare, **({"torch": torch_planner.prepare} if torch_planner else {})}
+        prepares = {"onnxruntime": ort_planner.prepare,
+                    **({"torch": unpinned(torch_planner.prepare)} if torch_planner else {})}
 
         def after(workload: str) -> dict | None:
             return prepares if workload.endswith("_decision") else None
@@ -383,17 +398,17 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             before = token_runs(nets)
             # The GEMM rate right before and after the FLOP-rated block as well: the host's speed moves
             # within a run (README "Latency"), and the peak of the run's ends may be from another phase.
-            around = [matmul_peak_gflops(args.threads, reps=3)["peak"]] if "gflop" in entry else []
+            around = [unpinned(matmul_peak_gflops)(args.threads, reps=3)["peak"]] if "gflop" in entry else []
             entry["alone"] = stats(*measure({"onnxruntime": workloads[name][0]}, runs, warmup, args.gap_ms * 1e-3,
                                             after=after(name))["onnxruntime"])
             entry["alone"]["token_runs"] = token_runs(nets, before)
             if "gflop" in entry:
-                around.append(matmul_peak_gflops(args.threads, reps=3)["peak"])
+                around.append(unpinned(matmul_peak_gflops)(args.threads, reps=3)["peak"])
                 entry["alone"]["gflops"] = entry["gflop"] / (entry["alone"]["p50_ms"] * 1e-3)
                 entry["alone"]["matmul_around_gflops"] = around
                 entry["alone"]["peak_fraction_around"] = entry["alone"]["gflops"] / max(around)
         machine["load_average_1min_end"] = machine_info().get("load_average_1min")
-        peak_end = matmul_peak_gflops(args.threads, reps=3 if args.quick else 5)
+        peak_end = unpinned(matmul_peak_gflops)(args.threads, reps=3 if args.quick else 5)
         around = [g for e in results.values() for g in (e.get("alone") or {}).get("matmul_around_gflops", ())]
         top = max(peak["peak"], peak_end["peak"], *around)
         for entry in results.values():
@@ -404,6 +419,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         b128 = results["imagine_b128"]
         # None: nothing to compare with (no torch, its parity failed, --no-torch); never an "ok"
         guard_ok = None if b128["torch_eager_p50_ms"] is None else b128["p50_ms"] <= b128["torch_eager_p50_ms"]
+        free_thread()  # the caller's thread as it came
         return {
             "workloads": results,
             "matmul_peak_gflops": top,
@@ -423,6 +439,8 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             # each shard's measured speed relative to the caller's at the end (OnnxPredictor.cut)
             "part_speed": {"predictor_19": nets.vehicle.part_speed.round(3).tolist(),
                            "predictor_35": nets.full.part_speed.round(3).tolist()},
+            # the CPU of each shard, the caller's first (networks_from_bundle's pin), or None: unpinned
+            "pinned_cpus": list(nets.cpus) if nets.cpus is not None else None,
             "threads": {"intra_op": intra, "inter_op": 1, "shards": args.shards, "global_pool": list(global_thread_pool_sizes() or ()),
                         "torch": args.threads if twins else None},
             "torch_eager": {"available": twins is not None, "note": torch_note, "parity_max_abs": parity_errs,
@@ -452,6 +470,8 @@ def table(doc: dict) -> str:
              f"(global pool {th['global_pool']}), {th.get('shards', 1)} shard(s)"
              + (f" (part speeds {doc['part_speed']['predictor_19']} / {doc['part_speed']['predictor_35']})"
                 if doc.get("part_speed") and th.get("shards", 1) > 1 else "")
+             + (f", pinned to CPUs {doc['pinned_cpus']}" if doc.get("pinned_cpus") else
+                (", not pinned" if th.get("shards", 1) > 1 else ""))
              + f"; token split {doc['token_split']}, history prefix {doc.get('history_prefix')}; "
              f"{doc['torch_eager']['note']}",
              f"bundle: {doc['bundle']['source']}, predictors {doc.get('precision', 'float32')}"

@@ -115,6 +115,11 @@ def test_bench_json_records_peak_flops_machine_providers_and_threads(bench):
 
     assert doc["matmul"]["numpy_counted"] == (doc["threads"]["shards"] >= os.cpu_count())
     assert doc["block"] == 1 and doc["threads"]["shards"] == len(doc["part_speed"]["predictor_19"])
+    # pinned by default, one CPU per shard, where the process has a CPU for each (shard_cpus)
+    from aquawam_edge.imagination import shard_cpus
+
+    want = shard_cpus(doc["threads"]["shards"], os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set())
+    assert doc["pinned_cpus"] == (list(want) if want is not None else None)
 
 
 def test_cpu_id_reads_the_first_processor_of_cpuinfo():
