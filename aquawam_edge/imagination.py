@@ -613,15 +613,14 @@ def networks_from_bundle(bundle, config: SessionConfig = SessionConfig(), max_ba
     decisions on the first; nothing is pinned where the process has fewer CPUs than shards. Both
     predictors share the CPUs (a decision runs one at a time). ``Networks.cpus`` says what was done."""
     cpus = shard_cpus(shards) if pin else None
-    if cpus is None:
-        return _build_networks(bundle, config, max_batch, warmup_batch, token_split, shards, history_prefix,
-                               precision, precision_tol_m_s, None)
-    mask = os.sched_getaffinity(0)  # the warm-up's sharded imagines pin the thread that builds: restored
+    # The warm-up's sharded imagines pin the thread that builds: its own mask is restored.
+    mask = os.sched_getaffinity(0) if cpus is not None else None
     try:
         return _build_networks(bundle, config, max_batch, warmup_batch, token_split, shards, history_prefix,
                                precision, precision_tol_m_s, cpus)
     finally:
-        os.sched_setaffinity(0, mask)
+        if mask is not None:
+            os.sched_setaffinity(0, mask)
 
 
 def _build_networks(bundle, config: SessionConfig, max_batch: int, warmup_batch: int, token_split: bool,

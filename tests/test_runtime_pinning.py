@@ -25,11 +25,9 @@ needs_affinity = pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(
 @pytest.fixture(scope="module")
 def bundle_dir(tmp_path_factory) -> Path:
     pytest.importorskip("torch")
-    from export.random_bundle import random_bundle
+    from tests.fakes.tiny_bundle import write_tiny_bundle
 
-    out = tmp_path_factory.mktemp("pin") / "tiny"
-    random_bundle(out, seed=0, width=16, token_dim=4, fp16=False)
-    return out
+    return write_tiny_bundle(tmp_path_factory.mktemp("pin") / "tiny")
 
 
 def _on_a_thread(fn):
