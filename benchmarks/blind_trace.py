@@ -24,8 +24,10 @@ import json
 import numpy as np
 
 
-def trace(task: str, trial: int, truth_program: bool = False, episode_s: float | None = None) -> dict:
-    """The trace as plain data (``episode_s``: end the trial sooner, for a quick look)."""
+def trace(task: str, trial: int, truth_program: bool = False, episode_s: float | None = None,
+          config=None) -> dict:
+    """The trace as plain data (``episode_s``: end the trial sooner, for a quick look; ``config``: a
+    PlannerConfig to fly instead of the default)."""
     import benchmarks.runtime_policy  # noqa: F401 — registers the learned policies
     from export.runtime_policy import RuntimePolicy
     from sim.rollout import run_trial
@@ -43,7 +45,8 @@ def trace(task: str, trial: int, truth_program: bool = False, episode_s: float |
                 current_body = quat_to_matrix(t.quat_wxyz).T @ np.asarray(t.current_world_m_s, np.float64)
                 rows.append((t.time_s, *(believed - t.position_ned_m), *t.velocity_body_m_s,
                              *self.planner.velocity_body_m_s, *current_body,
-                             *self.planner.current_world_m_s, *t.current_world_m_s))
+                             *self.planner.current_world_m_s, *t.current_world_m_s,
+                             *quat_to_matrix(t.quat_wxyz).ravel()))
             return None if truth_program else believed
 
     spec = trial_spec(task, trial, "none", True)
@@ -51,14 +54,15 @@ def trace(task: str, trial: int, truth_program: bool = False, episode_s: float |
         from dataclasses import replace
 
         spec = replace(spec, episode_s=float(episode_s))
-    ep_policy = Traced()
+    ep_policy = Traced(config=config)
     ep = run_trial(ep_policy, spec)
     verdict = get_judge("official")(spec, ep.trajectory)
-    a = np.array(rows, np.float64).reshape(-1, 19)
+    a = np.array(rows, np.float64).reshape(-1, 28)
     return {"task": task, "trial": trial, "success": bool(verdict.success), "details": verdict.details,
             "t_s": a[:, 0].tolist(), "position_error_m": np.hypot(a[:, 1], a[:, 2]).tolist(),
             "velocity_true_m_s": a[:, 4:7].tolist(), "velocity_plan_m_s": a[:, 7:10].tolist(),
             "current_body_m_s": a[:, 10:13].tolist(),
+            "world_from_body": a[:, 19:28].reshape(-1, 3, 3).tolist(),
             "current_carried_world_m_s": a[0, 13:16].tolist() if len(a) else None,
             "current_world_at_loss_m_s": a[0, 16:19].tolist() if len(a) else None,
             "carries_current": bool(getattr(ep_policy.planner, "_carry", False))}

@@ -1,0 +1,50 @@
+"""benchmarks.blind_drift: a blind leg's drift split into the estimator's part and the carried
+current's, on traces whose parts are known; the command refuses a setting that is not one."""
+
+import numpy as np
+import pytest
+
+from benchmarks.blind_drift import _overrides, drift, main, summary
+
+
+def _trace(yaw_rad: float, est_err_body, carried_world, water_world, steps: int = 101) -> dict:
+    """A hull holding ``yaw_rad`` for 10 s at 0.2 m/s through the water, its planned velocity off by
+    est_err_body (the estimator's part) plus the carried current's error, as the planner makes it."""
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    water_body = rot.T @ np.asarray(water_world, float)
+    carried_body = rot.T @ np.asarray(carried_world, float)
+    through = np.array([0.2, 0.0, 0.0])
+    v_true = through + water_body
+    v_plan = through + np.asarray(est_err_body, float) + carried_body
+    n = steps
+    return {"task": "goto charge station", "trial": 0, "success": False, "details": {"end_error_m": 1.5},
+            "t_s": (8.0 + 0.1 * np.arange(n)).tolist(), "position_error_m": np.linspace(0, 1, n).tolist(),
+            "velocity_true_m_s": [v_true.tolist()] * n, "velocity_plan_m_s": [v_plan.tolist()] * n,
+            "current_body_m_s": [water_body.tolist()] * n, "world_from_body": [rot.tolist()] * n,
+            "current_carried_world_m_s": list(carried_world)}
+
+
+def test_the_drift_splits_into_the_estimators_part_and_the_currents():
+    # 10 s blind: 1 cm/s of estimator error sideways, 2 cm/s of current error north
+    r = drift(_trace(np.pi / 2, (0.0, 0.01, 0.0), (0.02, 0.05, 0.0), (0.0, 0.05, 0.0)))
+    assert r["blind_s"] == pytest.approx(10.0)
+    assert r["from_estimator_m"] == pytest.approx(0.10, abs=1e-9)
+    assert r["from_current_m"] == pytest.approx(0.20, abs=1e-9)
+    assert r["sideways_through_water_m_s"] == pytest.approx(0.0, abs=1e-12)
+    assert r["pose_error_m"] == 1.0 and r["end_error_m"] == 1.5
+    # errors that cancel: the estimator reads the water's push that the carried current misses
+    r = drift(_trace(0.0, (0.0, 0.02, 0.0), (0.0, 0.03, 0.0), (0.0, 0.05, 0.0)))
+    assert r["from_estimator_m"] == pytest.approx(0.2) and r["from_current_m"] == pytest.approx(0.2)
+    s = summary([r, drift(dict(_trace(0.0, (0, 0, 0), (0, 0, 0), (0, 0, 0)), t_s=[], success=True))])
+    assert s["trials"] == 2 and s["blind"] == 1 and s["successes"] == 1 and s["pose_within_1m"] == 0
+
+
+def test_a_setting_that_is_not_one_is_refused_before_any_trial():
+    assert _overrides(["blind_face_water_m_s=0"]) == {"blind_face_water_m_s": 0.0}
+    for bad in (["no_such_field=1"], ["blind_face_water_m_s"], ["blind_face_water_m_s=fast"],
+                ["blind_face_water_m_s=-1"]):
+        with pytest.raises(SystemExit, match="blind_drift"):
+            _overrides(bad)
+    with pytest.raises(SystemExit, match="unknown task"):
+        main(["--tasks", "goto the moon"])
