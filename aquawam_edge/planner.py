@@ -57,7 +57,8 @@ class PlannerConfig:
     toward a fixed goal (brake into the estimator's accurate range; not for a moving goal,
     Observation.goal_moving); attitude_limit_rad: beyond it
     the attitude guard issues only levelling thrust; predicted_speed_limit_m_s: a predicted ‖v‖ above
-    it rejects the plan; current_tau_s: the time over which the carried current is averaged (below)."""
+    it rejects the plan; current_tau_s: the time over which the carried current is averaged (below);
+    blind_face_water_m_s: see below."""
 
     reach_radius_m: float = 0.10
     grasp_p: float = 0.7
@@ -86,6 +87,14 @@ class PlannerConfig:
     #: on them says nothing of the water (goto charge station #0: the first three samples 0–6 cm/s
     #: of a 12 cm/s current, the later ones 11–13).
     current_settle_s: float = 2.0
+    #: Blind toward a fixed goal that names no heading, with the current carried: the cruise turns
+    #: the hull toward its velocity through the water, v_g − R^T ĉ (when that is faster than this,
+    #: m/s; 0 turns the rule off), and does not brake (blind_speed_max_m_s), so that it flies on the
+    #: surge axis at the task's speed, the regime its current was measured in: the carried current
+    #: holds the estimator's bias there (R (v_DVL − v̂)), and a hull that keeps the regime has it
+    #: cancelled. Sideways through the water the estimate is worst (it reads a lateral 0.1 m/s and
+    #: more about a fifth short); at another speed the bias differs from the one carried.
+    blind_face_water_m_s: float = 0.03
     #: The gripper point (TCP) in the body frame with the arm in its ready pose, m: the lever arm
     #: of the hull's rotation in :func:`kinematics.track_static_object` (the simulator's vehicle:
     #: tests/test_runtime_reach.py checks it against the MJCF).
@@ -103,7 +112,7 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if not 0 < self.reach_radius_m or not 0 < self.grasp_p <= 1 or not 0 <= self.alpha_floor <= 1 \
                 or self.blind_speed_max_m_s <= 0 or self.attitude_limit_rad <= 0 or not self.current_tau_s > 0 \
-                or not self.current_settle_s >= 0:
+                or not self.current_settle_s >= 0 or not self.blind_face_water_m_s >= 0:
             raise ValueError(f"invalid planner settings: {self}")
 
 
@@ -126,7 +135,8 @@ class Observation:
     waypoint_ned_m: np.ndarray | None = None
     dt_s: float = K * DT_S
     #: The heading error to the sub-goal's heading (rad, + turns to starboard), None when the
-    #: sub-goal names none: the cruise then turns toward v_g and J's spin term is the paper's.
+    #: sub-goal names none: the cruise then turns toward v_g and J's spin term is the paper's (blind,
+    #: toward a fixed goal, toward the velocity through the water: PlannerConfig.blind_face_water_m_s).
     goal_yaw_error_rad: float | None = None
     #: The goal moves (a vessel to follow): blind, the hull keeps its pace instead of braking into
     #: the estimator's accurate speed range, which §3.5 prescribes toward a fixed goal; the trust
@@ -261,8 +271,12 @@ class Planner:
             self.dr.observe_altitude(float(state[FULL.altitude]), float(state[FULL.depth]))
         self._was_blind = blind
         known = self._object(obs, roll, pitch, yaw)
-        # §3.5: blind toward a fixed goal, brake into the estimator's accurate speed range.
-        slow = blind and not obs.goal_changed and not obs.goal_moving
+        # §3.5: blind toward a fixed goal, brake into the estimator's accurate speed range; or, with
+        # no heading to keep and the current carried, face the water at the task's speed instead
+        # (PlannerConfig.blind_face_water_m_s).
+        face = blind and not obs.goal_moving and self._carry and obs.goal_yaw_error_rad is None \
+            and c.blind_face_water_m_s > 0
+        slow = blind and not obs.goal_changed and not obs.goal_moving and not face
         vg = self._goal_velocity(obs, slow, roll, pitch, yaw)
         command = self._history[-1, S_FULL:]
         holding = command[JOINT_TARGETS.start] >= 0.5 * GRIPPER_CLOSED_M  # after a grasp: cruise (transport)
@@ -273,6 +287,10 @@ class Planner:
         yaw_err = obs.goal_yaw_error_rad
         if yaw_err is not None and not np.isfinite(yaw_err):
             return self._reject("rejected_input", "non-finite goal heading error", t0, started, t_est, blind)
+        if face and not in_reach:
+            w = vg - rotation_world_from_body(roll, pitch, yaw).T @ self.current_world_m_s
+            if float(np.hypot(w[0], w[1])) > c.blind_face_water_m_s:
+                yaw_err = float(np.arctan2(w[1], w[0]))
         if in_reach:
             yaw_cmd = 0.0 if yaw_err is None else heading_command(yaw_err, float(state[5]), c.pulse.heading_gain,
                                                                   c.pulse.heading_rate_gain)

@@ -132,6 +132,62 @@ def test_the_mean_forgets_over_current_tau_s():
         PlannerConfig(current_settle_s=-1.0)
 
 
+
+def _blind_leg(goal, current=(0.0, -0.08, 0.0), blind: int = 25, **obs_kw):
+    """Twelve DVL decisions, then ``blind`` blind ones toward ``goal`` (body m/s) in ``current``
+    (m/s; the toy world is level and keeps its heading, so body and world agree); the planner (with
+    the DVL decisions' commands as ``with_dvl``), the blind decisions and the hull's speed at the end."""
+    w = ToyWorld()
+    w.plant.current = np.asarray(current, np.float64)
+    p = Planner(ToyPredictor(19), ToyPredictor(35), play_library(), estimator=WaterEstimator(current),
+                outcome=FakeOutcome(), config=obs_kw.pop("config", PlannerConfig()))
+    with_dvl = []
+    for _ in range(12):
+        with_dvl.append(p.decide(w.observe(goal)).commands)
+        w.execute(with_dvl[-1])
+    decisions = []
+    for _ in range(blind):
+        obs = w.observe(goal, dvl_valid=False, **obs_kw)
+        obs.state[FULL.velocity] = np.nan
+        decisions.append(p.decide(obs))
+        w.execute(decisions[-1].commands)
+    p.with_dvl = np.stack(with_dvl)
+    return p, decisions, float(np.linalg.norm(w.state[FULL.velocity]))
+
+
+def _yaw_rate(decisions) -> float:
+    """The mean yaw rate the chosen futures predict (rad/s)."""
+    return float(np.mean([d.future[:, 5].mean() for d in decisions]))
+
+
+def test_blind_without_a_heading_the_hull_faces_its_velocity_through_the_water():
+    """PlannerConfig.blind_face_water_m_s: straight ahead over ground in water flowing to port, the
+    hull's way through the water is ahead and to starboard, and it turns to starboard; in water
+    flowing to starboard, to port. With the rule off, or a heading of its own to keep, it does not
+    turn (the toy world's velocity does not turn with the hull, so it keeps turning); with the DVL
+    the rule changes no command."""
+    ahead = (0.1, 0.0, 0.0)
+    p, starboard, _ = _blind_leg(ahead, (0.0, -0.08, 0.0), blind=4)
+    _, port, _ = _blind_leg(ahead, (0.0, 0.08, 0.0), blind=4)
+    p_off, off, _ = _blind_leg(ahead, (0.0, -0.08, 0.0), blind=4, config=PlannerConfig(blind_face_water_m_s=0.0))
+    np.testing.assert_array_equal(p.with_dvl, p_off.with_dvl)  # with the DVL the rule changes nothing
+    _, held, _ = _blind_leg(ahead, (0.0, -0.08, 0.0), blind=4, goal_yaw_error_rad=0.0)
+    assert _yaw_rate(starboard) > 0.03 and _yaw_rate(port) < -0.03  # 0.052, -0.053 rad/s
+    assert abs(_yaw_rate(off)) < 0.01 and abs(_yaw_rate(held)) < 0.01
+
+
+def test_facing_the_water_the_hull_keeps_the_tasks_speed_and_otherwise_brakes():
+    """Facing the water it flies in the regime its current was measured in; with a heading goal
+    (the hull may be flying sideways) or the rule off it still brakes into blind_speed_max_m_s."""
+    p, _, faced = _blind_leg((0.25, 0.0, 0.0), (0.0, 0.0, 0.0))
+    _, _, held = _blind_leg((0.25, 0.0, 0.0), (0.0, 0.0, 0.0), goal_yaw_error_rad=0.0)
+    _, _, off = _blind_leg((0.25, 0.0, 0.0), (0.0, 0.0, 0.0), config=PlannerConfig(blind_face_water_m_s=0.0))
+    cap = p.config.blind_speed_max_m_s
+    assert faced > 0.22 and held <= cap + 0.01 and off <= cap + 0.01
+    with pytest.raises(ValueError):
+        PlannerConfig(blind_face_water_m_s=-0.01)
+
+
 # --- the bundle records the estimator's frame -----------------------------------------------------
 
 @pytest.fixture(scope="module")
