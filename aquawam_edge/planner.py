@@ -55,10 +55,10 @@ class PlannerConfig:
     when p(hold) ≥ 0.7; alpha_floor: the least fraction β of its departure from the last DVL decision
     a blind decision keeps, β = floor + (1 − floor) α_t; blind_speed_max_m_s: cap on ‖v_g‖ while blind
     toward a fixed goal (brake into the estimator's accurate range; not for a moving goal,
-    Observation.goal_moving); attitude_limit_rad: beyond it
+    Observation.goal_moving, nor with the current carried and blind_keep_pace); attitude_limit_rad: beyond it
     the attitude guard issues only levelling thrust; predicted_speed_limit_m_s: a predicted ‖v‖ above
     it rejects the plan; current_tau_s: the time over which the carried current is averaged (below);
-    blind_face_water_m_s: see below."""
+    blind_keep_pace, blind_face_water_m_s: see below."""
 
     reach_radius_m: float = 0.10
     grasp_p: float = 0.7
@@ -87,13 +87,16 @@ class PlannerConfig:
     #: on them says nothing of the water (goto charge station #0: the first three samples 0–6 cm/s
     #: of a 12 cm/s current, the later ones 11–13).
     current_settle_s: float = 2.0
-    #: Blind toward a fixed goal that names no heading, with the current carried: the cruise turns
-    #: the hull toward its velocity through the water, v_g − R^T ĉ (when that is faster than this,
-    #: m/s; 0 turns the rule off), and does not brake (blind_speed_max_m_s), so that it flies on the
-    #: surge axis at the task's speed, the regime its current was measured in: the carried current
-    #: holds the estimator's bias there (R (v_DVL − v̂)), and a hull that keeps the regime has it
-    #: cancelled. Sideways through the water the estimate is worst (it reads a lateral 0.1 m/s and
-    #: more about a fifth short); at another speed the bias differs from the one carried.
+    #: With the current carried, blind toward a fixed goal: the carried current R (v_DVL − v̂) holds
+    #: the estimator's bias in the regime it was measured in, and a hull that keeps that regime has
+    #: the bias cancelled. So the hull keeps the task's pace instead of braking into
+    #: blind_speed_max_m_s (at another speed the bias differs from the one carried; False brakes as
+    #: an over-ground estimator's hull always does)...
+    blind_keep_pace: bool = True
+    #: ...and where the goal names no heading, the cruise turns the hull toward its velocity through
+    #: the water, v_g − R^T ĉ (when that is faster than this, m/s; 0 turns the rule off), to fly on
+    #: the surge axis as it did while the current was measured: sideways through the water the
+    #: estimate is worst (it reads a lateral 0.1 m/s and more about a fifth short).
     blind_face_water_m_s: float = 0.03
     #: The gripper point (TCP) in the body frame with the arm in its ready pose, m: the lever arm
     #: of the hull's rotation in :func:`kinematics.track_static_object` (the simulator's vehicle:
@@ -271,12 +274,12 @@ class Planner:
             self.dr.observe_altitude(float(state[FULL.altitude]), float(state[FULL.depth]))
         self._was_blind = blind
         known = self._object(obs, roll, pitch, yaw)
-        # §3.5: blind toward a fixed goal, brake into the estimator's accurate speed range; or, with
-        # no heading to keep and the current carried, face the water at the task's speed instead
-        # (PlannerConfig.blind_face_water_m_s).
+        # §3.5: blind toward a fixed goal, brake into the estimator's accurate speed range; with the
+        # current carried, that range is the regime it was measured in: keep the pace and, with no
+        # heading to keep, face the water (PlannerConfig.blind_keep_pace, blind_face_water_m_s).
         face = blind and not obs.goal_moving and self._carry and obs.goal_yaw_error_rad is None \
             and c.blind_face_water_m_s > 0
-        slow = blind and not obs.goal_changed and not obs.goal_moving and not face
+        slow = blind and not obs.goal_changed and not obs.goal_moving and not (self._carry and c.blind_keep_pace)
         vg = self._goal_velocity(obs, slow, roll, pitch, yaw)
         command = self._history[-1, S_FULL:]
         holding = command[JOINT_TARGETS.start] >= 0.5 * GRIPPER_CLOSED_M  # after a grasp: cruise (transport)

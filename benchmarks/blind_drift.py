@@ -7,7 +7,8 @@ blind leg; they add up to the whole), and the hull's mean sideways speed through
     .venv/bin/python -m benchmarks.blind_drift [--tasks "goto charge station,goto water tower"]
         [--trials 40] [--first 0] [--workers 2] [--set NAME=VALUE ...] [--json PATH]
 
-``--set`` flies a PlannerConfig field changed (a number: ``--set blind_face_water_m_s=0``);
+``--set`` flies a PlannerConfig field changed (a number or true/false: ``--set
+blind_face_water_m_s=0``, ``--set blind_keep_pace=false``);
 ``--first 40`` flies trials past the benchmark's own 40, a set no setting was chosen on.
 """
 
@@ -56,12 +57,17 @@ def _one(job: tuple) -> dict:
 def _overrides(pairs: list[str]) -> dict:
     from aquawam_edge.planner import PlannerConfig
 
-    known = {f.name for f in fields(PlannerConfig)}
-    out = {}
+    kinds = {f.name: str(f.type) for f in fields(PlannerConfig)}
+    out: dict = {}
     for p in pairs:
         name, _, value = p.partition("=")
-        if name not in known or not value:
-            raise SystemExit(f"blind_drift: --set wants NAME=NUMBER with NAME a PlannerConfig field; got {p!r}")
+        if name not in kinds or not value:
+            raise SystemExit(f"blind_drift: --set wants NAME=VALUE with NAME a PlannerConfig field; got {p!r}")
+        if kinds[name] == "bool":
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise SystemExit(f"blind_drift: --set {name}: {value!r} is not true or false")
+            out[name] = value.lower() in ("true", "1")
+            continue
         try:
             out[name] = float(value)
         except ValueError:

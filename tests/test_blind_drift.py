@@ -41,9 +41,10 @@ def test_the_drift_splits_into_the_estimators_part_and_the_currents():
 
 
 def test_a_setting_that_is_not_one_is_refused_before_any_trial():
-    assert _overrides(["blind_face_water_m_s=0"]) == {"blind_face_water_m_s": 0.0}
+    assert _overrides(["blind_face_water_m_s=0", "blind_keep_pace=false"]) == {"blind_face_water_m_s": 0.0,
+                                                                             "blind_keep_pace": False}
     for bad in (["no_such_field=1"], ["blind_face_water_m_s"], ["blind_face_water_m_s=fast"],
-                ["blind_face_water_m_s=-1"]):
+                ["blind_face_water_m_s=-1"], ["blind_keep_pace=maybe"]):
         with pytest.raises(SystemExit, match="blind_drift"):
             _overrides(bad)
     with pytest.raises(SystemExit, match="unknown task"):

@@ -176,14 +176,15 @@ def test_blind_without_a_heading_the_hull_faces_its_velocity_through_the_water()
     assert abs(_yaw_rate(off)) < 0.01 and abs(_yaw_rate(held)) < 0.01
 
 
-def test_facing_the_water_the_hull_keeps_the_tasks_speed_and_otherwise_brakes():
-    """Facing the water it flies in the regime its current was measured in; with a heading goal
-    (the hull may be flying sideways) or the rule off it still brakes into blind_speed_max_m_s."""
+def test_with_the_current_carried_the_hull_keeps_the_tasks_pace_and_otherwise_brakes():
+    """PlannerConfig.blind_keep_pace: it flies in the regime its current was measured in, facing the
+    water or keeping a heading of its own; with the rule off it brakes into blind_speed_max_m_s,
+    as a hull whose estimator is over ground always does (test_runtime_planner)."""
     p, _, faced = _blind_leg((0.25, 0.0, 0.0), (0.0, 0.0, 0.0))
     _, _, held = _blind_leg((0.25, 0.0, 0.0), (0.0, 0.0, 0.0), goal_yaw_error_rad=0.0)
-    _, _, off = _blind_leg((0.25, 0.0, 0.0), (0.0, 0.0, 0.0), config=PlannerConfig(blind_face_water_m_s=0.0))
+    _, _, off = _blind_leg((0.25, 0.0, 0.0), (0.0, 0.0, 0.0), config=PlannerConfig(blind_keep_pace=False))
     cap = p.config.blind_speed_max_m_s
-    assert faced > 0.22 and held <= cap + 0.01 and off <= cap + 0.01
+    assert faced > 0.22 and held > 0.22 and off <= cap + 0.01
     with pytest.raises(ValueError):
         PlannerConfig(blind_face_water_m_s=-0.01)
 
