@@ -87,7 +87,7 @@ class PlannerConfig:
     #: on them says nothing of the water (goto charge station #0: the first three samples 0–6 cm/s
     #: of a 12 cm/s current, the later ones 11–13).
     current_settle_s: float = 2.0
-    #: With the current carried, blind toward a fixed goal: the carried current R (v_DVL − v̂) holds
+    #: With a current carried (a sample or more), blind toward a fixed goal: the carried current R (v_DVL − v̂) holds
     #: the estimator's bias in the regime it was measured in, and a hull that keeps that regime has
     #: the bias cancelled. So the hull keeps the task's pace instead of braking into
     #: blind_speed_max_m_s (at another speed the bias differs from the one carried; False brakes as
@@ -96,7 +96,8 @@ class PlannerConfig:
     #: ...and where the goal names no heading, the cruise turns the hull toward its velocity through
     #: the water, v_g − R^T ĉ (when that is faster than this, m/s; 0 turns the rule off), to fly on
     #: the surge axis as it did while the current was measured: sideways through the water the
-    #: estimate is worst (it reads a lateral 0.1 m/s and more about a fifth short).
+    #: estimate is worst (it reads a lateral 0.1 m/s and more about a fifth short). Holding station
+    #: (v_g → 0) it faces upstream, −ĉ, as a pilot holds an ROV in a current.
     blind_face_water_m_s: float = 0.03
     #: The gripper point (TCP) in the body frame with the arm in its ready pose, m: the lever arm
     #: of the hull's rotation in :func:`kinematics.track_static_object` (the simulator's vehicle:
@@ -142,8 +143,8 @@ class Observation:
     #: toward a fixed goal, toward the velocity through the water: PlannerConfig.blind_face_water_m_s).
     goal_yaw_error_rad: float | None = None
     #: The goal moves (a vessel to follow): blind, the hull keeps its pace instead of braking into
-    #: the estimator's accurate speed range, which §3.5 prescribes toward a fixed goal; the trust
-    #: bound still applies.
+    #: the estimator's accurate speed range, which §3.5 prescribes toward a fixed goal (where no
+    #: current is carried: PlannerConfig.blind_keep_pace); the trust bound still applies.
     goal_moving: bool = False
 
 
@@ -277,9 +278,10 @@ class Planner:
         # §3.5: blind toward a fixed goal, brake into the estimator's accurate speed range; with the
         # current carried, that range is the regime it was measured in: keep the pace and, with no
         # heading to keep, face the water (PlannerConfig.blind_keep_pace, blind_face_water_m_s).
-        face = blind and not obs.goal_moving and self._carry and obs.goal_yaw_error_rad is None \
+        carried = self._carry and self.current_samples > 0  # none before current_settle_s
+        face = blind and not obs.goal_moving and carried and obs.goal_yaw_error_rad is None \
             and c.blind_face_water_m_s > 0
-        slow = blind and not obs.goal_changed and not obs.goal_moving and not (self._carry and c.blind_keep_pace)
+        slow = blind and not obs.goal_changed and not obs.goal_moving and not (carried and c.blind_keep_pace)
         vg = self._goal_velocity(obs, slow, roll, pitch, yaw)
         command = self._history[-1, S_FULL:]
         holding = command[JOINT_TARGETS.start] >= 0.5 * GRIPPER_CLOSED_M  # after a grasp: cruise (transport)

@@ -1,8 +1,10 @@
 """How far blind flight's dead reckoning drifts over many dropout trials, and why: for each trial
 (``benchmarks.blind_trace.trace``) the verdict, the goto's end error, the dead-reckoned pose's
-horizontal error at the end, that error split into what the estimator's velocity through the water
-contributed and what the carried current's error did (each integrated in the world frame over the
-blind leg; they add up to the whole), and the hull's mean sideways speed through the water.
+horizontal error at the end, and the velocity error it integrates split into what the estimator's
+velocity through the water contributed and what the carried current's error did (each integrated
+in the world frame over the blind leg, as the dead reckoning integrates; the two vectors sum to
+∫ R (v_plan − v_true) dt, and the lengths printed do not add), and the hull's mean sideways speed
+through the water.
 
     .venv/bin/python -m benchmarks.blind_drift [--tasks "goto charge station,goto water tower"]
         [--trials 40] [--first 0] [--workers 2] [--set NAME=VALUE ...] [--json PATH]
@@ -34,7 +36,7 @@ def drift(r: dict) -> dict:
     rot = np.asarray(r["world_from_body"], np.float64)
     v_true, v_plan = np.asarray(r["velocity_true_m_s"]), np.asarray(r["velocity_plan_m_s"])
     c_body = np.asarray(r["current_body_m_s"])
-    carried_body = np.einsum("nji,j->ni", rot, np.asarray(r["current_carried_world_m_s"], np.float64))
+    carried_body = np.einsum("nji,nj->ni", rot, np.asarray(r["current_carried_world_steps_m_s"], np.float64))
     through_water = v_true - c_body
     estimator = np.einsum("nij,nj->ni", rot, v_plan - carried_body - through_water)
     current = np.einsum("nij,nj->ni", rot, carried_body - c_body)
@@ -57,12 +59,13 @@ def _one(job: tuple) -> dict:
 def _overrides(pairs: list[str]) -> dict:
     from aquawam_edge.planner import PlannerConfig
 
-    kinds = {f.name: str(f.type) for f in fields(PlannerConfig)}
+    kinds = {f.name: str(f.type) for f in fields(PlannerConfig) if str(f.type) in ("float", "bool")}
     out: dict = {}
     for p in pairs:
         name, _, value = p.partition("=")
         if name not in kinds or not value:
-            raise SystemExit(f"blind_drift: --set wants NAME=VALUE with NAME a PlannerConfig field; got {p!r}")
+            raise SystemExit(f"blind_drift: --set wants NAME=VALUE with NAME a PlannerConfig field that is a "
+                             f"number or true/false ({', '.join(sorted(kinds))}); got {p!r}")
         if kinds[name] == "bool":
             if value.lower() not in ("true", "false", "1", "0"):
                 raise SystemExit(f"blind_drift: --set {name}: {value!r} is not true or false")

@@ -64,6 +64,7 @@ def trace(task: str, trial: int, truth_program: bool = False, episode_s: float |
             "current_body_m_s": a[:, 10:13].tolist(),
             "world_from_body": a[:, 19:28].reshape(-1, 3, 3).tolist(),
             "current_carried_world_m_s": a[0, 13:16].tolist() if len(a) else None,
+            "current_carried_world_steps_m_s": a[:, 13:16].tolist(),
             "current_world_at_loss_m_s": a[0, 16:19].tolist() if len(a) else None,
             "carries_current": bool(getattr(ep_policy.planner, "_carry", False))}
 

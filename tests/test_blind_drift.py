@@ -7,22 +7,25 @@ import pytest
 from benchmarks.blind_drift import _overrides, drift, main, summary
 
 
-def _trace(yaw_rad: float, est_err_body, carried_world, water_world, steps: int = 101) -> dict:
-    """A hull holding ``yaw_rad`` for 10 s at 0.2 m/s through the water, its planned velocity off by
-    est_err_body (the estimator's part) plus the carried current's error, as the planner makes it."""
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    water_body = rot.T @ np.asarray(water_world, float)
-    carried_body = rot.T @ np.asarray(carried_world, float)
+def _trace(yaw_rad, est_err_body, carried_world, water_world, steps: int = 101) -> dict:
+    """A hull at 0.2 m/s through the water for 10 s, heading ``yaw_rad`` (one value, or one per
+    step), its planned velocity off by est_err_body (the estimator's part, in the body frame) plus
+    the carried current's error, as the planner makes it."""
+    n = steps
+    yaw = np.broadcast_to(np.asarray(yaw_rad, float), (n,))
+    rot = np.zeros((n, 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = \
+        np.cos(yaw), -np.sin(yaw), np.sin(yaw), np.cos(yaw), 1.0
+    water_body = np.einsum("nji,j->ni", rot, np.asarray(water_world, float))
+    carried_body = np.einsum("nji,j->ni", rot, np.asarray(carried_world, float))
     through = np.array([0.2, 0.0, 0.0])
     v_true = through + water_body
     v_plan = through + np.asarray(est_err_body, float) + carried_body
-    n = steps
     return {"task": "goto charge station", "trial": 0, "success": False, "details": {"end_error_m": 1.5},
             "t_s": (8.0 + 0.1 * np.arange(n)).tolist(), "position_error_m": np.linspace(0, 1, n).tolist(),
-            "velocity_true_m_s": [v_true.tolist()] * n, "velocity_plan_m_s": [v_plan.tolist()] * n,
-            "current_body_m_s": [water_body.tolist()] * n, "world_from_body": [rot.tolist()] * n,
-            "current_carried_world_m_s": list(carried_world)}
+            "velocity_true_m_s": v_true.tolist(), "velocity_plan_m_s": v_plan.tolist(),
+            "current_body_m_s": water_body.tolist(), "world_from_body": rot.tolist(),
+            "current_carried_world_steps_m_s": [list(carried_world)] * n}
 
 
 def test_the_drift_splits_into_the_estimators_part_and_the_currents():
@@ -36,6 +39,9 @@ def test_the_drift_splits_into_the_estimators_part_and_the_currents():
     # errors that cancel: the estimator reads the water's push that the carried current misses
     r = drift(_trace(0.0, (0.0, 0.02, 0.0), (0.0, 0.03, 0.0), (0.0, 0.05, 0.0)))
     assert r["from_estimator_m"] == pytest.approx(0.2) and r["from_current_m"] == pytest.approx(0.2)
+    # a hull turning through π with a body-fixed error: the world-frame integral is 2/π of its length
+    r_turn = drift(_trace(np.linspace(0.0, np.pi, 101), (0.0, 0.01, 0.0), (0.05, 0.0, 0.0), (0.05, 0.0, 0.0)))
+    assert r_turn["from_estimator_m"] == pytest.approx(0.1 * 2 / np.pi, rel=0.01) and r_turn["from_current_m"] == 0.0
     s = summary([r, drift(dict(_trace(0.0, (0, 0, 0), (0, 0, 0), (0, 0, 0)), t_s=[], success=True))])
     assert s["trials"] == 2 and s["blind"] == 1 and s["successes"] == 1 and s["pose_within_1m"] == 0
 
@@ -44,7 +50,7 @@ def test_a_setting_that_is_not_one_is_refused_before_any_trial():
     assert _overrides(["blind_face_water_m_s=0", "blind_keep_pace=false"]) == {"blind_face_water_m_s": 0.0,
                                                                              "blind_keep_pace": False}
     for bad in (["no_such_field=1"], ["blind_face_water_m_s"], ["blind_face_water_m_s=fast"],
-                ["blind_face_water_m_s=-1"], ["blind_keep_pace=maybe"]):
+                ["blind_face_water_m_s=-1"], ["blind_keep_pace=maybe"], ["cruise=1"], ["close_window_m=2"]):
         with pytest.raises(SystemExit, match="blind_drift"):
             _overrides(bad)
     with pytest.raises(SystemExit, match="unknown task"):

@@ -14,7 +14,7 @@ from aquawam_edge import bundle as B
 from aquawam_edge.errors import BundleMismatchError
 from aquawam_edge.layout import FULL
 from aquawam_edge.planner import Planner, PlannerConfig
-from fakes.runtime_fakes import FakeEstimator, FakeOutcome, ToyPredictor, ToyWorld, play_library
+from fakes.runtime_fakes import FakeEstimator, FakeOutcome, ToyPredictor, ToyWorld, object_world, play_library
 from tests.fakes.tiny_bundle import TINY, copy_bundle, read_manifest, write_manifest, write_tiny_bundle
 
 
@@ -132,27 +132,36 @@ def test_the_mean_forgets_over_current_tau_s():
         PlannerConfig(current_settle_s=-1.0)
 
 
-
-def _blind_leg(goal, current=(0.0, -0.08, 0.0), blind: int = 25, **obs_kw):
-    """Twelve DVL decisions, then ``blind`` blind ones toward ``goal`` (body m/s) in ``current``
-    (m/s; the toy world is level and keeps its heading, so body and world agree); the planner (with
-    the DVL decisions' commands as ``with_dvl``), the blind decisions and the hull's speed at the end."""
-    w = ToyWorld()
+def _blind_leg(goal, current=(0.0, -0.08, 0.0), blind: int = 25, with_dvl: int = 12, yaw_rad: float = 0.0,
+               over_ground: bool = False, world=None, seen: bool = False, **obs_kw):
+    """``with_dvl`` DVL decisions 0.5 s apart, then ``blind`` blind ones toward ``goal`` (body m/s)
+    in ``current`` (body m/s: the toy world's physics is in the body frame, and the IMU reports a
+    fixed heading ``yaw_rad``, which only the planner's frames see); with ``over_ground`` the
+    estimator gives the velocity over ground, so no current is carried; ``seen``: the object is in
+    view throughout. The planner (with the DVL
+    decisions' commands as ``with_dvl``), the blind decisions and the hull's speed at the end."""
+    w = ToyWorld() if world is None else world
     w.plant.current = np.asarray(current, np.float64)
-    p = Planner(ToyPredictor(19), ToyPredictor(35), play_library(), estimator=WaterEstimator(current),
+    est = FakeEstimator(lambda: w.state[FULL.velocity]) if over_ground else WaterEstimator(current)
+    p = Planner(ToyPredictor(19), ToyPredictor(35), play_library(), estimator=est,
                 outcome=FakeOutcome(), config=obs_kw.pop("config", PlannerConfig()))
-    with_dvl = []
-    for _ in range(12):
-        with_dvl.append(p.decide(w.observe(goal)).commands)
-        w.execute(with_dvl[-1])
+    attitude = np.array([0.0, 0.0, yaw_rad])
+    dvl = []
+    for _ in range(with_dvl):
+        dvl.append(p.decide(replace(w.observe(goal, object_visible=seen), attitude_rad=attitude)).commands)
+        w.execute(dvl[-1])
     decisions = []
     for _ in range(blind):
-        obs = w.observe(goal, dvl_valid=False, **obs_kw)
+        obs = replace(w.observe(goal, dvl_valid=False, object_visible=seen, **obs_kw), attitude_rad=attitude)
         obs.state[FULL.velocity] = np.nan
         decisions.append(p.decide(obs))
         w.execute(decisions[-1].commands)
-    p.with_dvl = np.stack(with_dvl)
+    p.with_dvl = np.stack(dvl) if dvl else np.zeros((0, 5, 13))
     return p, decisions, float(np.linalg.norm(w.state[FULL.velocity]))
+
+
+def _commands(decisions) -> np.ndarray:
+    return np.stack([d.commands for d in decisions])
 
 
 def _yaw_rate(decisions) -> float:
@@ -173,6 +182,9 @@ def test_blind_without_a_heading_the_hull_faces_its_velocity_through_the_water()
     np.testing.assert_array_equal(p.with_dvl, p_off.with_dvl)  # with the DVL the rule changes nothing
     _, held, _ = _blind_leg(ahead, (0.0, -0.08, 0.0), blind=4, goal_yaw_error_rad=0.0)
     assert _yaw_rate(starboard) > 0.03 and _yaw_rate(port) < -0.03  # 0.052, -0.053 rad/s
+    # heading east: the current is carried in the world frame and turned back into the body
+    _, east, _ = _blind_leg(ahead, (0.0, -0.08, 0.0), blind=4, yaw_rad=np.pi / 2)
+    assert _yaw_rate(east) > 0.03
     assert abs(_yaw_rate(off)) < 0.01 and abs(_yaw_rate(held)) < 0.01
 
 
@@ -187,6 +199,31 @@ def test_with_the_current_carried_the_hull_keeps_the_tasks_pace_and_otherwise_br
     assert faced > 0.22 and held > 0.22 and off <= cap + 0.01
     with pytest.raises(ValueError):
         PlannerConfig(blind_face_water_m_s=-0.01)
+
+
+def test_the_rules_need_a_carried_current_a_fixed_goal_and_a_cruise():
+    """Neither rule acts for an estimator over ground, before any current was carried (the DVL lost
+    within current_settle_s), toward a moving goal (facing) or within reach of the object: the
+    blind commands are those of the rules switched off, and the fixed goals brake."""
+    off = PlannerConfig(blind_face_water_m_s=0.0, blind_keep_pace=False)
+    ahead, cap = (0.2, 0.1, 0.0), PlannerConfig().blind_speed_max_m_s  # ahead and to starboard
+    for current in ((0.0, 0.0, 0.0), (0.0, -0.08, 0.0)):
+        for kw in (dict(over_ground=True), dict(with_dvl=3)):  # 3 decisions: 1.0 s, no sample yet
+            p, on, speed = _blind_leg(ahead, current, **kw)
+            _, rules_off, _ = _blind_leg(ahead, current, config=off, **kw)
+            assert p.current_samples == 0
+            assert speed <= cap + 0.01 or current[1]  # over ground in a cross-current: the estimate's frame
+            np.testing.assert_array_equal(_commands(on), _commands(rules_off))
+    no_face = PlannerConfig(blind_face_water_m_s=0.0)
+    _, on, _ = _blind_leg((0.1, 0.0, 0.0), blind=4, goal_moving=True)
+    _, rules_off, _ = _blind_leg((0.1, 0.0, 0.0), blind=4, goal_moving=True, config=no_face)
+    np.testing.assert_array_equal(_commands(on), _commands(rules_off))
+    # within reach a goal to starboard would have the hull face it (|v_g − ĉ| = 0.1 m/s)
+    reach = dict(current=(0.0, 0.0, 0.0), blind=2, with_dvl=5, seen=True)  # a sample at 2.0 s
+    p, on, _ = _blind_leg((0.0, 0.1, 0.0), world=object_world((0.09, 0.0, 0.0)), **reach)
+    _, rules_off, _ = _blind_leg((0.0, 0.1, 0.0), world=object_world((0.09, 0.0, 0.0)), config=no_face, **reach)
+    assert p.current_samples > 0 and all(d.mode == "pulse" for d in on)
+    np.testing.assert_array_equal(_commands(on), _commands(rules_off))
 
 
 # --- the bundle records the estimator's frame -----------------------------------------------------
