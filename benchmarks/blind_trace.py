@@ -42,11 +42,11 @@ def trace(task: str, trial: int, truth_program: bool = False, episode_s: float |
             believed = super().believed_position(obs, info)
             if believed is not None:
                 t = info["truth"]
-                current_body = quat_to_matrix(t.quat_wxyz).T @ np.asarray(t.current_world_m_s, np.float64)
+                rot = quat_to_matrix(t.quat_wxyz)  # world from body
+                current_body = rot.T @ np.asarray(t.current_world_m_s, np.float64)
                 rows.append((t.time_s, *(believed - t.position_ned_m), *t.velocity_body_m_s,
                              *self.planner.velocity_body_m_s, *current_body,
-                             *self.planner.current_world_m_s, *t.current_world_m_s,
-                             *quat_to_matrix(t.quat_wxyz).ravel()))
+                             *self.planner.current_world_m_s, *t.current_world_m_s, *rot.ravel()))
             return None if truth_program else believed
 
     spec = trial_spec(task, trial, "none", True)
