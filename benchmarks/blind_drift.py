@@ -7,11 +7,13 @@ in the world frame over the blind leg, as the dead reckoning integrates; the two
 through the water.
 
     .venv/bin/python -m benchmarks.blind_drift [--tasks "goto charge station,goto water tower"]
-        [--trials 40] [--first 0] [--workers 2] [--set NAME=VALUE ...] [--json PATH]
+        [--trials 40] [--first 0] [--workers 2] [--set NAME=VALUE ...] [--oracle-estimator] [--json PATH]
 
 ``--set`` flies a PlannerConfig field changed (a number or true/false: ``--set
 blind_face_water_m_s=0``, ``--set blind_keep_pace=false``);
-``--first 40`` flies trials past the benchmark's own 40, a set no setting was chosen on.
+``--first 40`` flies trials past the benchmark's own 40, a set no setting was chosen on;
+``--oracle-estimator`` flies them with the estimator's velocity replaced by the truth
+(``blind_trace.OracleEstimator``): the most a better estimator could give, the rest as it is.
 """
 
 from __future__ import annotations
@@ -48,12 +50,12 @@ def drift(r: dict) -> dict:
 
 
 def _one(job: tuple) -> dict:
-    task, trial, overrides = job
+    task, trial, overrides, oracle = job
     from aquawam_edge.planner import PlannerConfig
 
     from .blind_trace import trace
 
-    return drift(trace(task, trial, config=PlannerConfig(**overrides)))
+    return drift(trace(task, trial, config=PlannerConfig(**overrides), oracle_estimator=oracle))
 
 
 def _overrides(pairs: list[str]) -> dict:
@@ -100,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--first", type=int, default=0, help="the first trial index")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a PlannerConfig field")
+    p.add_argument("--oracle-estimator", action="store_true", help="the estimator's velocity replaced by the truth")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     if a.trials < 1 or a.first < 0 or a.workers < 1:
@@ -111,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         raise SystemExit(f"blind_drift: unknown task(s) {unknown}")
     overrides = _overrides(a.set)
-    jobs = [(t, a.first + i, overrides) for t in tasks for i in range(a.trials)]
+    jobs = [(t, a.first + i, overrides, a.oracle_estimator) for t in tasks for i in range(a.trials)]
     if a.workers == 1:
         rows = [_one(j) for j in jobs]
     else:
@@ -122,7 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     s = summary(rows)
     fmt = lambda v: "–" if v is None else " / ".join(f"{x:.2f}" for x in v)  # noqa: E731
     print(f"{len(rows)} trials ({', '.join(tasks)}; trials {a.first}–{a.first + a.trials - 1}"
-          f"{'; ' + ', '.join(a.set) if a.set else ''}): {s['successes']} successes")
+          f"{'; ' + ', '.join(a.set) if a.set else ''}{'; the estimator replaced by the truth' if a.oracle_estimator else ''}"
+          f"): {s['successes']} successes")
     print(f"blind in {s['blind']}: dead-reckoned pose off at the end {fmt(s['pose_error_m'])} m (quartiles), "
           f"{s['pose_within_1m']} within 1 m; goto end error {fmt(s['end_error_m'])} m")
     side = s["sideways_through_water_m_s"]

@@ -55,3 +55,42 @@ def test_a_setting_that_is_not_one_is_refused_before_any_trial():
             _overrides(bad)
     with pytest.raises(SystemExit, match="unknown task"):
         main(["--tasks", "goto the moon"])
+
+
+class _Estimator:
+    """The real estimator's interface: (v̂, σ) from a history; here a fixed answer."""
+
+    def __init__(self, through_water: bool) -> None:
+        self.through_water = through_water
+
+    def estimate(self, history):
+        return np.array([9.0, 9.0, 9.0], np.float32), np.array([0.01, 0.02, 0.03], np.float32)
+
+
+class _Planner:
+    def __init__(self) -> None:
+        self._current_h = np.zeros((16, 32), np.float32)
+
+
+def test_the_oracle_estimator_answers_with_the_truth_of_when_its_history_was_read():
+    from benchmarks.blind_trace import OracleEstimator
+
+    planner = _Planner()
+    oracle = OracleEstimator(_Estimator(through_water=True), planner)
+    assert oracle.through_water
+    yaw = np.pi / 2  # heading east: the body's x is the world's y
+    rot = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+    with pytest.raises(RuntimeError, match="no truth"):
+        oracle.estimate(np.zeros((16, 32), np.float32))
+    # over ground 0.3 m/s ahead in water flowing east at 0.1 m/s: 0.2 m/s ahead through the water
+    oracle.now = oracle.truth((0.3, 0.0, 0.0), (0.0, 0.1, 0.0), rot)
+    np.testing.assert_allclose(oracle.now, (0.2, 0.0, 0.0), atol=1e-12)
+    oracle.at_decision = np.array([0.1, 0.0, 0.0])
+    v, sigma = oracle.estimate(np.zeros((16, 32), np.float32))  # this decision's history: now
+    np.testing.assert_allclose(v, (0.2, 0.0, 0.0), atol=1e-7)
+    np.testing.assert_array_equal(sigma, np.array([0.01, 0.02, 0.03], np.float32))  # the real estimator's spread
+    v, _ = oracle.estimate(planner._current_h)  # the current's sample: the last DVL decision's history
+    np.testing.assert_allclose(v, (0.1, 0.0, 0.0), atol=1e-7)
+    ground = OracleEstimator(_Estimator(through_water=False), planner)
+    assert not ground.through_water
+    np.testing.assert_allclose(ground.truth((0.3, 0.0, 0.0), (0.0, 0.1, 0.0), rot), (0.3, 0.0, 0.0))
