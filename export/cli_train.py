@@ -15,7 +15,7 @@ from aquawam_edge.cli_args import (count, fraction, nonnegative_float, positive_
 from aquawam_edge.errors import AquawamError
 from export.dataset import EpisodeSet
 from export.models import ESTIMATOR_TARGETS
-from export.train import TrainConfig, save_checkpoint, train_all
+from export.train import ESTIMATOR_THRUSTERS, TrainConfig, save_checkpoint, train_all
 
 SCALES = (L.VEHICLE.dim, L.FULL.dim)
 
@@ -62,6 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="what the velocity estimator estimates: over_ground (the DVL's velocity) or "
                              "through_water (less the recorded current, which the runtime carries from "
                              "before the loss; needs a collection since 2026-12-22; the shipped recipe's)")
+    parser.add_argument("--estimator-thrusters", choices=ESTIMATOR_THRUSTERS, default=d.estimator_thrusters,
+                        help="the episodes the estimator trains on: all (the shipped recipe's) or nominal (only "
+                             "those whose thrusters all ran at full efficiency; needs the recorded efficiencies)")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -72,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
                           seed=args.seed, no_play=args.no_play, use_token=not args.no_token, amortized=args.amortized,
                           width=args.width, token_dim=args.token_dim, estimator_steps=args.estimator_steps,
                           outcome_steps=args.outcome_steps, teach_token=args.teach_token,
-                          estimator_target=args.estimator_target,
+                          estimator_target=args.estimator_target, estimator_thrusters=args.estimator_thrusters,
                           progress=not args.no_progress)
     except ValueError as exc:  # TrainConfig's own checks, for callers that build args by hand
         raise SystemExit(f"aquawam train: {exc}") from None
@@ -86,10 +89,11 @@ def run(args: argparse.Namespace) -> int:
         es.split(cfg.held_out_fraction, cfg.seed)
     except (OSError, ValueError) as exc:  # no folder or episodes, an unreadable episode, too few to split
         raise SystemExit(f"aquawam train: {args.data}: {exc}") from None
-    needs_truth = cfg.teach_token or cfg.estimator_target == "through_water"
+    needs_truth = cfg.teach_token or cfg.estimator_target == "through_water" or cfg.estimator_thrusters == "nominal"
     missing = [e.name for e in es.episodes if e.disturbance is None] if needs_truth else []
     if missing:
-        flag = "--teach-token" if cfg.teach_token else "--estimator-target through_water"
+        flag = "--teach-token" if cfg.teach_token else "--estimator-target through_water" \
+            if cfg.estimator_target == "through_water" else "--estimator-thrusters nominal"
         raise SystemExit(f"aquawam train: {flag}: {len(missing)} episodes of {args.data} recorded no "
                          f"disturbance (truth_current_body_m_s; collections since 2026-12-22), e.g. {missing[0]}")
     scales = tuple(args.scales)

@@ -39,7 +39,9 @@ class TrainConfig:
     the ablations of Table 4; width / token_dim: network sizes (paper 384 / 96); teach_token: the
     weight of the token's teaching loss (``TokenTeacher``; 0: none; the shipped recipe,
     export.make_bundle.RECIPE, uses 1); estimator_target: the estimator's target
-    (export.models.EstimatorConfig.target; "through_water" needs the recorded current)."""
+    (export.models.EstimatorConfig.target; "through_water" needs the recorded current);
+    estimator_thrusters: the episodes the estimator trains on, "all" (the shipped recipe's) or
+    "nominal" (only those whose eight thrusters all ran at full efficiency: ``train_estimator``)."""
 
     steps: int = 3000
     batch_size: int = 64
@@ -60,6 +62,7 @@ class TrainConfig:
     outcome_steps: int = 0
     teach_token: float = 0.0
     estimator_target: str = "over_ground"
+    estimator_thrusters: str = "all"
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -71,6 +74,8 @@ class TrainConfig:
             raise ValueError(f"estimator_steps/outcome_steps/nominal_weight/teach_token must be ≥ 0: {self}")
         if self.estimator_target not in ESTIMATOR_TARGETS:
             raise ValueError(f"estimator_target must be one of {ESTIMATOR_TARGETS}, got {self.estimator_target!r}")
+        if self.estimator_thrusters not in ESTIMATOR_THRUSTERS:
+            raise ValueError(f"estimator_thrusters must be one of {ESTIMATOR_THRUSTERS}, got {self.estimator_thrusters!r}")
 
     def steps_for(self, what: str) -> int:
         return {"estimator": self.estimator_steps, "outcome": self.outcome_steps}.get(what, 0) or self.steps
@@ -200,14 +205,40 @@ def train_predictor(train: EpisodeSet, state_dim: int, cfg: TrainConfig,
     return model, _fit(module, len(w), loss, cfg, cfg.steps, f"predictor {state_dim}", check)
 
 
+#: TrainConfig.estimator_thrusters: the episodes the estimator trains on.
+ESTIMATOR_THRUSTERS = ("all", "nominal")
+
+
+def nominal_thrusters(es: EpisodeSet, atol: float = 1e-6) -> EpisodeSet:
+    """The episodes of ``es`` whose eight recorded thruster efficiencies are 1 at every step."""
+    missing = [e.name for e in es.episodes if e.disturbance is None]
+    if missing:
+        raise ValueError(f"estimator_thrusters nominal needs every episode's recorded thruster efficiencies "
+                         f"(collections since 2026-12-22); {missing[0]} has none")
+    keep = [e for e in es.episodes if np.allclose(e.disturbance[:, 3:], 1.0, rtol=0.0, atol=atol)]
+    if not keep:
+        raise ValueError(f"estimator_thrusters nominal: none of the {len(es.episodes)} episodes ran every "
+                         "thruster at full efficiency")
+    return EpisodeSet(keep, es.settings)
+
+
 def train_estimator(train: EpisodeSet, cfg: TrainConfig, init_from: Predictor | None = None,
                     check: Callable[[], None] | None = None) -> tuple[VelocityEstimator, list[float]]:
     """Three heads on masked histories → v_t (§3.5); each head sees its own bootstrap weights
     (Poisson(1) per window), so their spread σ_t reflects what the data leaves undetermined.
     cfg.estimator_target "through_water": v_t less the recorded current at t (ValueError when an
     episode recorded none). The normalisation stays the over-ground velocity's, so σ_0 and the
-    trust statistic's scale mean what they meant."""
+    trust statistic's scale mean what they meant.
+
+    cfg.estimator_thrusters "nominal": only the episodes whose recorded thruster efficiencies are
+    all 1 (``nominal_thrusters``; ValueError when an episode recorded none, or none is nominal).
+    Play draws a weaker thruster in three episodes of four (export.play.Disturbance) so that the
+    predictor's token, which reads the DVL's velocity, learns to tell; the estimator reads no
+    velocity, cannot tell a weak thruster from a slow hull in steady flight, and trained on all of
+    them it reads a sound hull's speed short (README "What a perfect estimator would give")."""
     torch.manual_seed(cfg.seed + 1)
+    if cfg.estimator_thrusters == "nominal":
+        train = nominal_thrusters(train)
     es = train.at_scale(L.VEHICLE.dim)
     config = EstimatorConfig(width=cfg.width, token_dim=cfg.token_dim, target=cfg.estimator_target)
     w = make_windows(es, nan_ok=config.masked)  # blind stretches train it too, the target v_t is known
