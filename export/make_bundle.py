@@ -27,6 +27,7 @@ from pathlib import Path
 from aquawam_edge.cli import main as aquawam
 from aquawam_edge.cli_args import nonnegative_float
 from export.dataset import read_settings
+from export.train import ESTIMATOR_THRUSTERS
 
 #: The shipped recipe: optimiser steps per network at batch 64, paper widths (384 / 96); sized so
 #: that collect + train + export fit in 60 minutes on the shared 2-core machine, the two scales'
@@ -149,6 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--teach-token", type=nonnegative_float, default=None, metavar="WEIGHT",
                    help=f"the token's teaching weight for both trainings (default {RECIPE['teach_token']:g}, "
                         "the shipped recipe; 0: untaught)")
+    p.add_argument("--estimator-thrusters", choices=ESTIMATOR_THRUSTERS, default=None,
+                   help="the episodes the estimator trains on in both trainings: all (the shipped recipe) or "
+                        "nominal (aquawam train --estimator-thrusters; README \"What a perfect estimator would give\")")
     p.add_argument("--top-share", type=nonnegative_float, default=0.0,
                    help="the collection's share of OU regimes at full thrust along an axis (default 0)")
     a = p.parse_args(argv)
@@ -159,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     recipe = dict(RECIPE)
     if a.teach_token is not None:
         recipe["teach_token"] = a.teach_token
+    if a.estimator_thrusters is not None:
+        recipe["estimator_thrusters"] = a.estimator_thrusters
     if not recipe["teach_token"]:
         del recipe["teach_token"]  # untaught: the argv of the recipe before teaching, bit for bit
     info = make_bundle(a.out, a.data, a.work, a.workers, a.threads, a.fresh, a.blind, recipe, a.top_share)

@@ -338,6 +338,30 @@ def test_make_bundle_passes_the_token_teaching_to_both_trainings(monkeypatch, tm
     assert parser.parse_args(shipped[1:]).teach_token == 1.0
 
 
+def test_make_bundle_passes_the_estimators_episodes_to_both_trainings(monkeypatch, tmp_path):
+    """`python -m export.make_bundle --estimator-thrusters nominal` gives both trainings `aquawam train
+    --estimator-thrusters nominal`; without the flag the recipe's argv has no such option."""
+    import argparse
+
+    import export.make_bundle as M
+    from export.cli_train import add_arguments
+
+    real, seen, stages = M.make_bundle, [], []
+    monkeypatch.setattr(M, "make_bundle", lambda *a: seen.append(a[7]) or {})
+    M.main(["--estimator-thrusters", "nominal", "--out", str(tmp_path / "b")])
+    M.main(["--out", str(tmp_path / "b")])
+    assert seen == [{**M.RECIPE, "estimator_thrusters": "nominal"}, M.RECIPE]
+    monkeypatch.setattr(M, "aquawam", lambda argv: stages.append(argv) or 0)
+    (tmp_path / "b").mkdir()
+    real(tmp_path / "b", tmp_path / "d", tmp_path / "w", 2, 1, False, 3, seen[0])
+    trains = [a for a in stages if a[0] == "train"]
+    assert len(trains) == 2 and all(a[a.index("--estimator-thrusters") + 1] == "nominal" for a in trains)
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert parser.parse_args(trains[0][1:]).estimator_thrusters == "nominal"
+    assert "--estimator-thrusters" not in M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[1], 1)
+
+
 def test_the_recorded_current_is_the_waters_velocity_in_the_body_frame():
     """A hull heading east (yaw 90°, FRD) in a northward current sees the water go to port (−y)."""
     from export.play import current_body
