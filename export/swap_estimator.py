@@ -1,11 +1,12 @@
 """A bundle with its velocity estimator retrained, everything else its own: for estimator experiments.
 
     .venv/bin/python -m export.swap_estimator DATA --checkpoint CKPT --out OUT [--bundle models/aquawam-v1]
-        [--estimator-steps 1500] [--estimator-thrusters all|nominal] [--threads 2] [--seed 0]
+        [--estimator-steps 1500] [--estimator-thrusters all|nominal] [--threads 1] [--seed 0]
 
 Trains the estimator on DATA as ``aquawam train`` does (the shipped recipe's steps and batch, the
 bundle's own velocity frame, the same held-out split; its encoder started from CKPT's 19-dim
-predictor, as training starts it from the predictor it trains just before), and writes a copy of
+predictor, as training starts it from the predictor it trains just before; with make_bundle's
+checkpoint and recipe at one thread, the same file bit for bit), and writes a copy of
 the bundle with that estimator in place of its own. The manifest gets the file's SHA-256, the new
 velocity scale and ``estimator_source``: the dataset's fingerprint, the checkpoint, the settings
 and the held-out figures. The predictors, the outcome head, the candidates and the trust
@@ -38,7 +39,7 @@ def swap(data: Path, checkpoint: Path, bundle: Path, out: Path, estimator_steps:
     (OUT exists, no 19-dim predictor in the checkpoint) and BundleMismatchError for a copy the runtime
     would refuse (OUT is then not written)."""
     from aquawam_edge import bundle as B
-    from export.dataset import EpisodeSet
+    from export.dataset import BLIND_KIND, EpisodeSet
     from export.make_bundle import RECIPE
     from export.onnx_export import export_estimator, velocity_scale
     from export.train import TrainConfig, estimator_report, load_checkpoint, train_estimator
@@ -59,7 +60,10 @@ def swap(data: Path, checkpoint: Path, bundle: Path, out: Path, estimator_steps:
     train, held = es.split(cfg.held_out_fraction, cfg.seed)
     estimator, losses = train_estimator(train, cfg, predictor)
     estimator.eval()
-    blind = estimator_report(estimator, held)
+    # the held-out figures as aquawam train's report has them: the blind flights apart
+    flights = [e for e in held.episodes if e.kind == BLIND_KIND]
+    blind = estimator_report(estimator, held.select(lambda e: e.kind != BLIND_KIND))
+    flown = estimator_report(estimator, EpisodeSet(flights), withheld_only=True) if flights else {}
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".{out.name}.{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
@@ -76,6 +80,8 @@ def swap(data: Path, checkpoint: Path, bundle: Path, out: Path, estimator_steps:
                 "estimator_steps": cfg.steps_for("estimator"), "estimator_thrusters": estimator_thrusters,
                 "seed": seed, "loss_first": losses[0], "loss_last": losses[-1],
                 "held_out_rmse_m_s": {k: v.get("estimator_rmse_m_s") for k, v in blind.items() if isinstance(v, dict)},
+                "held_out_blind_flights_rmse_m_s": {k: v.get("estimator_rmse_m_s") for k, v in flown.items()
+                                                    if isinstance(v, dict)},
                 "trust": "the bundle's own calibration, not redone for this estimator"}
         manifest["estimator_source"] = info
         (tmp / B.MANIFEST).write_text(json.dumps(manifest, indent=1))
@@ -95,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--estimator-steps", type=positive_int, default=1500)
     p.add_argument("--estimator-thrusters", choices=("all", "nominal"), default="all",
                    help="train on every episode (as shipped) or on those whose thrusters all ran at full efficiency")
-    p.add_argument("--threads", type=positive_int, default=2)
+    p.add_argument("--threads", type=positive_int, default=1,
+                   help="torch threads (default 1: make_bundle's, whose estimator it then gives bit for bit)")
     p.add_argument("--seed", type=count, default=0)
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
