@@ -103,6 +103,12 @@ def calibrate(null_windows: Sequence[np.ndarray], false_alarm_rate: float = 0.05
     quantile of the per-window max S, so at most that fraction of null windows alarm. With
     change_windows (z sequences where it did change) the κ with the shortest mean detection delay is
     kept (a window that never alarms counts its full length); without them the 0.9 quantile is used.
+
+    A κ that more than the stated fraction of null windows never exceed leaves η at its floor: trust
+    then turns full the first time z_t passes κ, a switch instead of a grade, which can win on the
+    mean delay. Such a κ is kept only when every candidate is one (the switch cost 32 of 480 grasps
+    under DVL dropout against the graded choice of the same windows: README "What a perfect
+    estimator would give").
     """
     if not 0 < false_alarm_rate < 1:
         raise ValueError(f"false_alarm_rate must be in (0, 1), got {false_alarm_rate}")
@@ -115,12 +121,14 @@ def calibrate(null_windows: Sequence[np.ndarray], false_alarm_rate: float = 0.05
     pooled = np.concatenate(nulls)
     quantiles = tuple(kappa_quantiles) if changes else (0.9,)
     best: Calibration | None = None
+    best_graded = False
     for q in quantiles:
         kappa = float(np.quantile(pooled, q))
         peaks = np.array([cusum(w, gamma, kappa).max() for w in nulls])
         # 'higher' keeps the achieved rate at or below the stated one; a floor avoids η = 0.
-        eta = max(float(np.quantile(peaks, 1.0 - false_alarm_rate, method="higher")), 1e-6)
-        eta = float(np.nextafter(eta, np.inf))
+        level = float(np.quantile(peaks, 1.0 - false_alarm_rate, method="higher"))
+        graded = level > 0.0
+        eta = float(np.nextafter(max(level, 1e-6), np.inf))
         far = float(np.mean(peaks >= eta))
         delay = float("nan")
         if changes:
@@ -131,7 +139,8 @@ def calibrate(null_windows: Sequence[np.ndarray], false_alarm_rate: float = 0.05
                 delays.append(hit[0] + 1 if hit.size else s.size)
             delay = float(np.mean(delays))
         cand = Calibration(kappa, eta, far, delay)
-        if best is None or (changes and cand.detection_delay_steps < best.detection_delay_steps):
-            best = cand
+        if best is None or (graded and not best_graded) or \
+                (graded == best_graded and changes and cand.detection_delay_steps < best.detection_delay_steps):
+            best, best_graded = cand, graded
     assert best is not None
     return best

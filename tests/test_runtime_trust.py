@@ -70,6 +70,26 @@ def test_calibrate_without_change_windows_uses_the_0_9_quantile():
     assert cal.false_alarm_rate <= 0.1 and np.isnan(cal.detection_delay_steps)
 
 
+def test_calibrate_keeps_a_graded_trust_over_a_switch():
+    """A third of the null windows noisy, the rest quiet: at κ above the quiet windows' z most null
+    windows never alarm, η would sit at its floor and trust would turn full at the first z_t > κ.
+    That switch has the shortest mean delay here, and is not chosen while a graded κ exists."""
+    rng = np.random.default_rng(2)
+    nulls = [np.abs(rng.normal(0, 1, 20)) * (4.0 if i % 3 == 0 else 0.5) for i in range(120)]
+    change = [np.abs(rng.normal(2.0, 1, 20)) for _ in range(40)]
+    pooled = np.concatenate(nulls)
+    switch_kappa = float(np.quantile(pooled, 0.75))
+    switch_peaks = np.array([cusum(w, 0.9, switch_kappa).max() for w in nulls])
+    assert np.quantile(switch_peaks, 0.5, method="higher") == 0.0  # this κ's η would be the floor
+    cal = calibrate(nulls, 0.5, 0.9, change_windows=change)
+    assert cal.eta > 0.1 and cal.false_alarm_rate <= 0.5
+    assert cal.kappa in [float(np.quantile(pooled, q)) for q in (0.5, 0.9, 0.95)]
+    # where every κ is a switch (most null windows never leave zero) the floor is what is left
+    quiet = [np.zeros(10) for _ in range(8)] + [np.full(10, 5.0), np.full(10, 6.0)]
+    only = calibrate(quiet, 0.5, 0.9, change_windows=[np.full(10, 9.0)])
+    assert 0 < only.eta < 1e-5 and only.false_alarm_rate <= 0.5
+
+
 def test_calibrate_refuses_bad_input():
     with pytest.raises(ValueError):
         calibrate([], 0.05)
