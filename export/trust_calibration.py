@@ -15,8 +15,8 @@ readings standing in for the truth:
   (S_t ≥ η, full trust) is false; it is a *change* window when it left v_0 by ``change_min_change`` or
   more; windows in between count as neither;
 - :func:`aquawam_edge.trust.calibrate` picks κ among quantiles of the null windows' z (the one with
-  the shortest mean detection delay on the change windows) and η so that at most
-  ``false_alarm_rate`` of the null windows alarm.
+  the shortest mean detection delay on the change windows, among those whose η is above its floor:
+  a graded trust, not a switch) and η so that at most ``false_alarm_rate`` of the null windows alarm.
 
 ``aquawam export --data`` writes the result into the manifest's ``trust`` entry; the runtime reads it
 (aquawam_edge.imagination.networks_from_bundle).
