@@ -93,6 +93,10 @@ class Calibration:
     detection_delay_steps: float
 
 
+#: calibrate's least η (η = 0 would divide by zero); a κ whose η comes out here gives a switch.
+ETA_FLOOR = 1e-6
+
+
 def calibrate(null_windows: Sequence[np.ndarray], false_alarm_rate: float = 0.05, gamma: float = 0.9,
               change_windows: Sequence[np.ndarray] | None = None,
               kappa_quantiles: Sequence[float] = (0.5, 0.75, 0.9, 0.95)) -> Calibration:
@@ -127,8 +131,8 @@ def calibrate(null_windows: Sequence[np.ndarray], false_alarm_rate: float = 0.05
         peaks = np.array([cusum(w, gamma, kappa).max() for w in nulls])
         # 'higher' keeps the achieved rate at or below the stated one; a floor avoids η = 0.
         level = float(np.quantile(peaks, 1.0 - false_alarm_rate, method="higher"))
-        graded = level > 0.0
-        eta = float(np.nextafter(max(level, 1e-6), np.inf))
+        graded = level >= ETA_FLOOR
+        eta = float(np.nextafter(max(level, ETA_FLOOR), np.inf))
         far = float(np.mean(peaks >= eta))
         delay = float("nan")
         if changes:
