@@ -234,8 +234,9 @@ def train_estimator(train: EpisodeSet, cfg: TrainConfig, init_from: Predictor | 
     all 1 (``nominal_thrusters``; ValueError when an episode recorded none, or none is nominal).
     Play draws a weaker thruster in three episodes of four (export.play.Disturbance) so that the
     predictor's token, which reads the DVL's velocity, learns to tell; the estimator reads no
-    velocity, cannot tell a weak thruster from a slow hull in steady flight, and trained on all of
-    them it reads a sound hull's speed short (README "What a perfect estimator would give")."""
+    velocity and cannot tell a weak thruster from a slow hull in steady flight. Measured, the choice
+    made no difference one can tell from a retraining's spread under DVL dropout (README "What a
+    perfect estimator would give"): an option for experiments, not the shipped recipe."""
     torch.manual_seed(cfg.seed + 1)
     if cfg.estimator_thrusters == "nominal":
         train = nominal_thrusters(train)
