@@ -21,35 +21,36 @@ The copy is built beside OUT and renamed into place once the runtime accepts it;
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import shutil
 import sys
 from pathlib import Path
 
+from aquawam_edge import layout as L
 from aquawam_edge.cli_args import count, positive_int
+from export.make_bundle import RECIPE
+from export.train import ESTIMATOR_THRUSTERS
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def swap(data: Path, checkpoint: Path, bundle: Path, out: Path, estimator_steps: int = 1500,
+def swap(data: Path, checkpoint: Path, bundle: Path, out: Path, estimator_steps: int = RECIPE["estimator_steps"],
          estimator_thrusters: str = "all", seed: int = 0, progress: bool = True) -> dict:
     """Train, write OUT, return its ``estimator_source``. Raises ValueError for inputs that do not fit
     (OUT exists, no 19-dim predictor in the checkpoint) and BundleMismatchError for a copy the runtime
     would refuse (OUT is then not written)."""
     from aquawam_edge import bundle as B
     from export.dataset import BLIND_KIND, EpisodeSet
-    from export.make_bundle import RECIPE
     from export.onnx_export import export_estimator, velocity_scale
-    from export.train import TrainConfig, estimator_report, load_checkpoint, train_estimator
+    from export.train import TrainConfig, estimator_figures, load_checkpoint, train_estimator
 
     out = Path(out)
     if out.exists():
         raise ValueError(f"--out {out} exists: give a new folder (the bundle it would replace is left alone)")
     source = B.load_bundle(bundle, open_sessions=False)
     models, ckpt_fingerprint, _ = load_checkpoint(checkpoint)
-    predictor = models.get(f"predictor_{19}")
+    predictor = models.get(f"predictor_{L.VEHICLE.dim}")
     if predictor is None:
         raise ValueError(f"{checkpoint} has no 19-dim predictor to start the estimator's encoder from")
     es = EpisodeSet.load(data)
@@ -62,8 +63,7 @@ def swap(data: Path, checkpoint: Path, bundle: Path, out: Path, estimator_steps:
     estimator.eval()
     # the held-out figures as aquawam train's report has them: the blind flights apart
     flights = [e for e in held.episodes if e.kind == BLIND_KIND]
-    blind = estimator_report(estimator, held.select(lambda e: e.kind != BLIND_KIND))
-    flown = estimator_report(estimator, EpisodeSet(flights), withheld_only=True) if flights else {}
+    figures = estimator_figures(estimator, held.select(lambda e: e.kind != BLIND_KIND), flights)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".{out.name}.{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
@@ -71,7 +71,7 @@ def swap(data: Path, checkpoint: Path, bundle: Path, out: Path, estimator_steps:
     try:
         parity = export_estimator(estimator, tmp / "estimator.onnx")
         manifest = json.loads((tmp / B.MANIFEST).read_text())
-        manifest["files"]["estimator.onnx"]["sha256"] = hashlib.sha256((tmp / "estimator.onnx").read_bytes()).hexdigest()
+        manifest["files"]["estimator.onnx"]["sha256"] = B.sha256_file(tmp / "estimator.onnx")
         manifest["parity"]["estimator.onnx"] = {**manifest["parity"].get("estimator.onnx", {}), "max_error": parity,
                                                 "inputs": "random"}
         manifest["velocity_std_m_s"] = json.loads(velocity_scale(estimator)["velocity_std_m_s"])
@@ -79,9 +79,8 @@ def swap(data: Path, checkpoint: Path, bundle: Path, out: Path, estimator_steps:
                 "checkpoint": str(checkpoint), "checkpoint_dataset_fingerprint": ckpt_fingerprint,
                 "estimator_steps": cfg.steps_for("estimator"), "estimator_thrusters": estimator_thrusters,
                 "seed": seed, "loss_first": losses[0], "loss_last": losses[-1],
-                "held_out_rmse_m_s": {k: v.get("estimator_rmse_m_s") for k, v in blind.items() if isinstance(v, dict)},
-                "held_out_blind_flights_rmse_m_s": {k: v.get("estimator_rmse_m_s") for k, v in flown.items()
-                                                    if isinstance(v, dict)},
+                "held_out_rmse_m_s": _rmse(figures["blind"]),
+                "held_out_blind_flights_rmse_m_s": _rmse(figures.get("blind_flights", {})),
                 "trust": "the bundle's own calibration, not redone for this estimator"}
         manifest["estimator_source"] = info
         (tmp / B.MANIFEST).write_text(json.dumps(manifest, indent=1))
@@ -92,14 +91,19 @@ def swap(data: Path, checkpoint: Path, bundle: Path, out: Path, estimator_steps:
     return info
 
 
+def _rmse(report: dict) -> dict:
+    """{window: estimator RMSE, m/s} of an estimator_report."""
+    return {k: v.get("estimator_rmse_m_s") for k, v in report.items() if isinstance(v, dict)}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m export.swap_estimator", description=__doc__.splitlines()[0])
     p.add_argument("data", type=Path, help="folder of episodes (aquawam collect)")
     p.add_argument("--checkpoint", type=Path, required=True, help="aquawam train's checkpoint.pt (its predictor_19)")
     p.add_argument("--bundle", type=Path, default=ROOT / "models" / "aquawam-v1")
     p.add_argument("--out", type=Path, required=True, help="the new bundle folder (must not exist)")
-    p.add_argument("--estimator-steps", type=positive_int, default=1500)
-    p.add_argument("--estimator-thrusters", choices=("all", "nominal"), default="all",
+    p.add_argument("--estimator-steps", type=positive_int, default=RECIPE["estimator_steps"])
+    p.add_argument("--estimator-thrusters", choices=ESTIMATOR_THRUSTERS, default="all",
                    help="train on every episode (as shipped) or on those whose thrusters all ran at full efficiency")
     p.add_argument("--threads", type=positive_int, default=1,
                    help="torch threads (default 1: make_bundle's, whose estimator it then gives bit for bit)")

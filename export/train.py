@@ -593,6 +593,17 @@ def outcome_report(model: OutcomeHead, held: EpisodeSet) -> dict:
     return {"n_closures": int(len(x)), "n_held": int(y.sum()), "auc": a, "target_auc_ge_0_9_met": bool(a >= 0.9)}
 
 
+def estimator_figures(est: VelocityEstimator, held: EpisodeSet, flights: list | None = None) -> dict:
+    """The training report's held-out estimator figures: ``blind`` on ``held`` (the collection's
+    episodes, blind flights apart) and, with ``flights`` (held-out blind flights, export.play.blind),
+    ``blind_flights`` on those from when their DVL was withheld."""
+    out = {"blind": estimator_report(est, held)}
+    if flights:
+        out["blind_flights"] = {"n_episodes": len(flights),
+                                **estimator_report(est, EpisodeSet(flights), withheld_only=True)}
+    return out
+
+
 def _lane(train: EpisodeSet, held: EpisodeSet, S: int, cfg: TrainConfig, check: Callable[[], None] | None,
           then: tuple[str, ...], threads: int | None = None) -> tuple[dict, dict]:
     """One lane of ``train_all``: the predictor at scale S (and its amortized head), then the
@@ -619,10 +630,7 @@ def _lane(train: EpisodeSet, held: EpisodeSet, S: int, cfg: TrainConfig, check: 
         est, e_losses = train_estimator(train, cfg, model if S == L.VEHICLE.dim else None, check)
         models["estimator"] = est
         report["estimator"] = {"parameters": count(est), "loss_first": e_losses[0], "loss_last": e_losses[-1],
-                               "blind": estimator_report(est, held)}
-        if flights:  # the runtime's own flights (export.play.blind), held out, from when the DVL was withheld
-            report["estimator"]["blind_flights"] = {"n_episodes": len(flights),
-                                                    **estimator_report(est, EpisodeSet(flights), withheld_only=True)}
+                               **estimator_figures(est, held, flights)}
     if "outcome" in then:
         out, o_losses = train_outcome(train, cfg, check)
         models["outcome"] = out
