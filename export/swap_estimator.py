@@ -25,6 +25,7 @@ import json
 import os
 import shutil
 import sys
+from collections import Counter
 from pathlib import Path
 
 from aquawam_edge import layout as L
@@ -43,7 +44,7 @@ def swap(data: Path, checkpoint: Path, bundle: Path, out: Path, estimator_steps:
     from aquawam_edge import bundle as B
     from export.dataset import BLIND_KIND, EpisodeSet
     from export.onnx_export import export_estimator, velocity_scale
-    from export.train import TrainConfig, estimator_figures, load_checkpoint, train_estimator
+    from export.train import TrainConfig, estimator_figures, load_checkpoint, nominal_thrusters, train_estimator
 
     out = Path(out)
     if out.exists():
@@ -60,6 +61,7 @@ def swap(data: Path, checkpoint: Path, bundle: Path, out: Path, estimator_steps:
                       estimator_thrusters=estimator_thrusters, progress=progress)
     train, held = es.split(cfg.held_out_fraction, cfg.seed)
     estimator, losses = train_estimator(train, cfg, predictor)
+    used = nominal_thrusters(train) if estimator_thrusters == "nominal" else train  # what train_estimator read
     estimator.eval()
     # the held-out figures as aquawam train's report has them: the blind flights apart
     flights = [e for e in held.episodes if e.kind == BLIND_KIND]
@@ -78,6 +80,7 @@ def swap(data: Path, checkpoint: Path, bundle: Path, out: Path, estimator_steps:
         info = {"tool": "export.swap_estimator", "bundle": str(bundle), "dataset_fingerprint": es.fingerprint,
                 "checkpoint": str(checkpoint), "checkpoint_dataset_fingerprint": ckpt_fingerprint,
                 "estimator_steps": cfg.steps_for("estimator"), "estimator_thrusters": estimator_thrusters,
+                "training_episodes": dict(sorted(Counter(e.kind for e in used.episodes).items())),
                 "seed": seed, "loss_first": losses[0], "loss_last": losses[-1],
                 "held_out_rmse_m_s": _rmse(figures["blind"]),
                 "held_out_blind_flights_rmse_m_s": _rmse(figures.get("blind_flights", {})),
@@ -122,8 +125,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"swap_estimator: {exc}", file=sys.stderr)
         return 2
     rmse = info["held_out_rmse_m_s"]
+    kinds = info["training_episodes"]
     print(f"wrote {a.out}: estimator from {a.data} ({info['dataset_fingerprint'][:8]}…, thrusters "
-          f"{a.estimator_thrusters}, {info['estimator_steps']} steps); held-out RMSE "
+          f"{a.estimator_thrusters}, {info['estimator_steps']} steps) on {sum(kinds.values())} training episodes ("
+          + ", ".join(f"{k} {n}" for k, n in kinds.items()) + "); held-out RMSE "
           + ", ".join(f"{k} {100 * v:.2f} cm/s" for k, v in rmse.items() if v is not None))
     return 0
 

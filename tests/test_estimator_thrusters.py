@@ -3,6 +3,7 @@
 estimator into a copy of a bundle and changes nothing else."""
 
 import json
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -98,6 +99,12 @@ def test_swap_estimator_writes_a_bundle_that_differs_only_in_its_estimator(tmp_p
         assert same == (name != "estimator.onnx"), name
     src = new["estimator_source"]
     assert src["estimator_thrusters"] == "nominal" and src["estimator_steps"] == 3
+    from export.train import TrainConfig, nominal_thrusters
+
+    train, _ = EpisodeSet.load(tmp_path / "data").split(TrainConfig().held_out_fraction, 0)
+    kept = nominal_thrusters(train).episodes
+    assert src["training_episodes"] == dict(sorted(Counter(e.kind for e in kept).items()))
+    assert 0 < len(kept) < len(train.episodes)  # a weak episode was left out
     assert src["dataset_fingerprint"] == EpisodeSet.load(tmp_path / "data").fingerprint
     assert src["checkpoint_dataset_fingerprint"] == "f" * 64
     assert new["trust"] == old["trust"] and new["trust"]["source"] == "this test"
