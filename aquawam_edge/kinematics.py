@@ -10,8 +10,12 @@ gripper frame is a rigid-body function of the hull's motion alone: in the body f
 integrates exactly that along every candidate's predicted velocities and rates — the learned
 dynamics decide how the hull moves, kinematics says where that leaves the object.
 
-Vectorised over the candidate batch; writes into caller-owned arrays (the hot path allocates
-nothing per step beyond numpy temporaries of (B, 3)).
+Vectorised over the candidate batch and the horizon, in component-major arrays (3, H, B): on the
+planner's (101, 20) batches numpy's cost is in the number of calls and in strided reads, so each
+component is one contiguous array, sums over the horizon are one product with a triangular matrix
+(numpy's cumsum takes four times as long), and the positions are computed in the predictions' own
+float32 (within 0.2 µm of the same track in float64, tests/test_runtime_reach.py). Writes into
+caller-owned arrays.
 """
 
 from __future__ import annotations
@@ -21,91 +25,87 @@ import numpy as np
 from .layout import DT_S
 
 
-def rotvec_to_matrix(rv: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation vectors (..., 3) → matrices (..., 3, 3), R = c I + (1 − c) k kᵀ + s [k]×."""
-    rv = np.asarray(rv, np.float64)
-    theta = np.sqrt(np.einsum("...i,...i->...", rv, rv))
-    safe = np.where(theta < 1e-12, 1.0, theta)
-    k = rv / safe[..., None]
-    c, s = np.cos(theta), np.sin(theta)
-    out = k[..., :, None] * k[..., None, :] * (1.0 - c)[..., None, None]
-    out[..., 0, 0] += c
-    out[..., 1, 1] += c
-    out[..., 2, 2] += c
-    sk = k * s[..., None]
-    out[..., 0, 1] -= sk[..., 2]
-    out[..., 0, 2] += sk[..., 1]
-    out[..., 1, 0] += sk[..., 2]
-    out[..., 1, 2] -= sk[..., 0]
-    out[..., 2, 0] -= sk[..., 1]
-    out[..., 2, 1] += sk[..., 0]
+#: Added to every rotation angle, so that sin(θ/2)/θ comes out ½ at θ = 0 without a branch. It is a
+#: normal float32, and its square underflows to zero, so cos θ = 1 − 2 sin²(θ/2) stays exactly 1.
+_TINY_ANGLE = 1e-30
+
+
+def _rotate_components(rv: np.ndarray, u: np.ndarray, inverse: bool = False) -> np.ndarray:
+    """R u (or Rᵀ u) for rotation vectors rv and vectors u given component first, (3, ...), by
+    Rodrigues in the rotation vector itself without forming R (θ = ‖rv‖):
+    R u = cos θ u + (sin θ / θ) rv × u + ((1 − cos θ) / θ²)(rv · u) rv, from the half angle;
+    Rᵀ turns by −θ. In the arrays' own precision."""
+    x, y, z = rv[0], rv[1], rv[2]
+    u0, u1, u2 = u[0], u[1], u[2]
+    theta = np.sqrt(x * x + y * y + z * z)
+    theta += _TINY_ANGLE
+    theta *= 0.5
+    sh, ch = np.sin(theta), np.cos(theta)
+    theta *= 2.0
+    k = sh / theta
+    a = k * ch
+    a *= -2.0 if inverse else 2.0  # sin θ / θ = 2 sin(θ/2) cos(θ/2) / θ
+    b = k * k
+    b *= 2.0  # (1 − cos θ) / θ² = 2 sin²(θ/2) / θ²
+    c = sh * sh
+    c *= -2.0
+    c += 1.0  # cos θ
+    bd = b * (x * u0 + y * u1 + z * u2)
+    out = np.empty(np.broadcast_shapes(rv.shape, u.shape), np.result_type(rv, u))
+    out[0] = c * u0 + a * (y * u2 - z * u1) + bd * x
+    out[1] = c * u1 + a * (z * u0 - x * u2) + bd * y
+    out[2] = c * u2 + a * (x * u1 - y * u0) + bd * z
     return out
 
 
 def rotate(rv: np.ndarray, u: np.ndarray, inverse: bool = False) -> np.ndarray:
-    """R u (or Rᵀ u) for rotation vectors rv and vectors u (..., 3), without forming R (Rodrigues in
-    the rotation vector itself, θ = ‖rv‖: R u = cos θ u + (sin θ / θ) rv × u + ((1 − cos θ) / θ²)(rv · u) rv;
-    Rᵀ turns by −θ). Written per component: on the planner's (B, H, 3) batches np.cross and einsum
-    cost more in their own set-up than in arithmetic."""
-    x, y, z = rv[..., 0], rv[..., 1], rv[..., 2]
-    u0, u1, u2 = u[..., 0], u[..., 1], u[..., 2]
-    t2 = x * x + y * y + z * z
-    theta = np.sqrt(t2)
-    tiny = theta < 1e-8
-    safe = np.where(tiny, 1.0, theta)
-    c = np.cos(theta)
-    a = np.where(tiny, 1.0, np.sin(theta) / safe)
-    b = np.where(tiny, 0.5, 2.0 * np.square(np.sin(0.5 * theta) / safe))  # 1 − cos θ = 2 sin²(θ/2)
-    if inverse:
-        a = -a
-    bd = b * (x * u0 + y * u1 + z * u2)
-    out = np.empty(np.broadcast_shapes(rv.shape, u.shape), np.result_type(rv, u, np.float64))
-    out[..., 0] = c * u0 + a * (y * u2 - z * u1) + bd * x
-    out[..., 1] = c * u1 + a * (z * u0 - x * u2) + bd * y
-    out[..., 2] = c * u2 + a * (x * u1 - y * u0) + bd * z
-    return out
+    """R u (or Rᵀ u) for rotation vectors rv and vectors u (..., 3), without forming R."""
+    rv, u = np.asarray(rv), np.asarray(u)
+    return np.moveaxis(_rotate_components(np.moveaxis(rv, -1, 0), np.moveaxis(u, -1, 0), inverse), 0, -1)
 
 
-def matrix_to_rotvec(m: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`rotvec_to_matrix` for matrices (..., 3, 3) (angle in [0, π])."""
-    m = np.asarray(m, np.float64)
-    cos = np.clip((np.trace(m, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    theta = np.arccos(cos)
-    axis = np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1)
-    sin = np.sin(theta)
-    scale = np.where(sin > 1e-6, theta / (2.0 * np.where(sin > 1e-6, sin, 1.0)), 0.5)
-    out = axis * scale[..., None]
-    # Near π the antisymmetric part vanishes: the axis is the largest column of the symmetric part
-    # (M + Mᵀ)/4 + I/2 ≈ k kᵀ, its sign from whatever antisymmetric part is left.
-    near_pi = theta > np.pi - 1e-2
-    if np.any(near_pi):
-        mn = m[near_pi]
-        sym = (mn + np.swapaxes(mn, -1, -2)) / 4.0 + np.eye(3) / 2.0
-        col = np.argmax(np.linalg.norm(sym, axis=-2), axis=-1)
-        ax = sym[np.arange(sym.shape[0]), :, col]
-        ax /= np.linalg.norm(ax, axis=-1, keepdims=True)
-        flip = np.sum(ax * axis[near_pi], axis=-1) < 0
-        ax[flip] *= -1.0
-        out[near_pi] = ax * theta[near_pi][:, None]
-    return out
-
-
-def _step_means(now: np.ndarray, ahead: np.ndarray) -> np.ndarray:
-    """(B, H, 3) float64: each step's mean of its start and end value, the first step starting at now (3,)."""
-    ahead = np.asarray(ahead, np.float64)
-    m = np.empty(ahead.shape)
-    np.add(ahead[:, 0], np.asarray(now, np.float64), out=m[:, 0])
-    np.add(ahead[:, 1:], ahead[:, :-1], out=m[:, 1:])
-    m *= 0.5
+def _step_means(now: np.ndarray, ahead: np.ndarray, scale: float) -> np.ndarray:
+    """(3, H, B): scale × each step's mean of its start and end value, from ahead (B, H, 3), the
+    first step starting at now (3,); float32 or float64 as ahead is."""
+    a = np.moveaxis(np.asarray(ahead), -1, 0).swapaxes(1, 2)  # (3, H, B), a view
+    m = np.empty(a.shape, np.result_type(a.dtype, np.float32))
+    np.add(a[:, 1:], a[:, :-1], out=m[:, 1:])
+    np.add(a[:, 0], np.asarray(now, m.dtype)[:, None], out=m[:, 0])
+    m *= 0.5 * scale
     return m
 
 
+def _running_sum(x: np.ndarray) -> np.ndarray:
+    """(3, H, B) → Σ_{j ≤ k} x[:, j] at every step k (a product with the lower triangle of ones)."""
+    return np.matmul(np.tri(x.shape[1], dtype=x.dtype), x)
+
+
 def _hull_turn(rate_body_rad_s: np.ndarray, rates: np.ndarray, dt_s: float = DT_S) -> tuple[np.ndarray, np.ndarray]:
-    """(θ_k, the turn of each step) (B, H, 3): θ_k = Σ ω̄ dt, the hull's attitude relative to now as a
-    rotation vector (exact for turns about one axis), from the rate now (3,) and the predicted rates."""
-    w_m = _step_means(rate_body_rad_s, rates)
-    w_m *= dt_s
-    return np.cumsum(w_m, axis=1), w_m
+    """(θ_k, the turn of each step), each (3, H, B): θ_k = Σ ω̄ dt, the hull's attitude relative to
+    now as a rotation vector (exact for turns about one axis), from the rate now (3,) and the
+    predicted rates (B, H, 3)."""
+    w_m = _step_means(rate_body_rad_s, rates, dt_s)
+    return _running_sum(w_m), w_m
+
+
+def _compose_turns(turn: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
+    """exp([turn_k]×) R(rotvec) as rotation vectors (3, ...) with angles in [0, π], by unit
+    quaternions (float64): turn (3, ...), rotvec (3,)."""
+    ang = np.sqrt(np.sum(turn * turn, axis=0)) + _TINY_ANGLE
+    pw = np.cos(0.5 * ang)
+    pv = turn * (np.sin(0.5 * ang) / ang)
+    a0 = float(np.sqrt(rotvec @ rotvec)) + _TINY_ANGLE
+    qw, qv = np.cos(0.5 * a0), rotvec * (np.sin(0.5 * a0) / a0)
+    w = pw * qw - (qv[0] * pv[0] + qv[1] * pv[1] + qv[2] * pv[2])
+    v = pv * qw
+    v += pw[None] * qv.reshape((3,) + (1,) * pw.ndim)
+    x, y, z = pv[0], pv[1], pv[2]
+    v[0] += y * qv[2] - z * qv[1]
+    v[1] += z * qv[0] - x * qv[2]
+    v[2] += x * qv[1] - y * qv[0]
+    n = np.sqrt(np.sum(v * v, axis=0))
+    s = np.where(w < 0.0, -1.0, 1.0)  # q and −q are one rotation: the one with w ≥ 0 turns by ≤ π
+    return v * (2.0 * np.arctan2(n, w * s) * s / (n + _TINY_ANGLE))
 
 
 def track_static_object(position_gripper_m: np.ndarray, rotvec_gripper_rad: np.ndarray,
@@ -127,25 +127,27 @@ def track_static_object(position_gripper_m: np.ndarray, rotvec_gripper_rad: np.n
     now is R_k = exp([θ_k]×) with θ_k = Σ ω̄ dt (exact for turns about one axis, the grasp-scale
     case: the hull is held level and turns only in yaw), its displacement x_k = Σ R(θ̄) v̄ dt in
     today's body frame with each step's mean velocity and rate at its midpoint attitude, and the
-    object sits at R_kᵀ (p_0 − x_k) in the body frame.
+    object sits at R_kᵀ (p_0 − x_k) in the body frame. Positions in the velocities' precision
+    (float32 from the predictor), the rotation in float64.
     """
     r_bg = np.asarray(gripper_to_body, np.float64)
     theta, w_m = _hull_turn(rate_body_rad_s, rates, dt_s)
     if out_position is not None:
+        dtype = theta.dtype
         lever = np.asarray(gripper_in_body_m, np.float64)
-        v_m = _step_means(velocity_body_m_s, velocities)
+        v_m = _step_means(velocity_body_m_s, velocities, dt_s)  # each step's displacement
         w_m *= -0.5
         w_m += theta  # the midpoint attitude θ_k − ½ (the step's turn)
-        x = np.cumsum(rotate(w_m, v_m), axis=1)
-        x *= dt_s  # Σ R(θ̄) v̄ dt
+        x = _running_sum(_rotate_components(w_m, v_m))  # x_k = Σ R(θ̄) v̄ dt
         p0 = r_bg @ np.asarray(position_gripper_m, np.float64) + lever
-        np.subtract(p0, x, out=x)
-        p_b = rotate(theta, x, inverse=True)  # R_kᵀ (p_0 − x_k)
-        p_b -= lever
-        out_position[:] = p_b @ r_bg  # R_bgᵀ (p − lever), row-wise
+        np.subtract(p0.astype(dtype)[:, None, None], x, out=x)
+        p_b = _rotate_components(theta, x, inverse=True)  # R_kᵀ (p_0 − x_k)
+        p_b -= lever.astype(dtype)[:, None, None]
+        p_g = (r_bg.T.astype(dtype) @ p_b.reshape(3, -1)).reshape(p_b.shape)  # R_bgᵀ (p − lever)
+        out_position[:] = p_g.transpose(2, 1, 0)
     if out_rotvec is not None:
-        # R_obj_in_gripper(t+k) = R_bgᵀ R_kᵀ R_bg R_rel(t): the hull turned by R_k under it.
-        r_end = rotvec_to_matrix(theta)
-        r_rel0 = rotvec_to_matrix(np.asarray(rotvec_gripper_rad, np.float64))
-        rel = r_bg.T @ np.swapaxes(r_end, -1, -2) @ (r_bg @ r_rel0)
-        out_rotvec[:] = matrix_to_rotvec(rel)
+        # R_obj_in_gripper(t+k) = R_bgᵀ R_kᵀ R_bg R_rel(t) = exp([−R_bgᵀ θ_k]×) R_rel(t): the hull
+        # turned by R_k under it, seen in the gripper frame.
+        turn = -(r_bg.T @ theta.reshape(3, -1).astype(np.float64)).reshape(theta.shape)
+        rel = _compose_turns(turn, np.asarray(rotvec_gripper_rad, np.float64))
+        out_rotvec[:] = rel.transpose(2, 1, 0)

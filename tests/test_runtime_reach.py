@@ -6,13 +6,26 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aquawam_edge.kinematics import matrix_to_rotvec, rotate, rotvec_to_matrix, track_static_object
+from aquawam_edge.kinematics import rotate, track_static_object
 from aquawam_edge.layout import DT_S, FULL, GRIPPER_CLOSED_M, JOINT_TARGETS, H
 from aquawam_edge.planner import Planner, PlannerConfig
 from aquawam_edge.candidates import PulseConfig
 from fakes.runtime_fakes import AheadPredictor, FakeEstimator, FakeOutcome, ToyPredictor, ToyWorld, play_library, rest_state
 
 LEVER = np.array([0.364, 0.0, 0.362])
+
+
+def rotvec_to_matrix(rv: np.ndarray) -> np.ndarray:
+    """The reference: rotation vectors (..., 3) → matrices (..., 3, 3) by Rodrigues' formula with the
+    matrix, R = c I + (1 − c) k kᵀ + s [k]×."""
+    rv = np.asarray(rv, np.float64)
+    theta = np.linalg.norm(rv, axis=-1)
+    k = rv / np.where(theta < 1e-12, 1.0, theta)[..., None]
+    c, s = np.cos(theta)[..., None, None], np.sin(theta)[..., None, None]
+    cross = np.zeros(rv.shape + (3,))
+    cross[..., 0, 1], cross[..., 0, 2], cross[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    cross = cross - np.swapaxes(cross, -1, -2)
+    return c * np.eye(3) + (1.0 - c) * k[..., :, None] * k[..., None, :] + s * cross
 
 
 def _yaw(a: float) -> np.ndarray:
@@ -57,17 +70,44 @@ def test_the_position_and_the_rotation_of_the_object_can_be_tracked_alone():
     assert np.abs(rot).max() > 0.1 and np.abs(pos).max() > 0.05
 
 
-def test_rotation_vectors_round_trip_including_half_turns():
+def test_the_float32_track_of_the_planners_batch_matches_float64():
+    """The planner tracks in the predictions' float32: on a pulse decision's batch (101 candidates,
+    turning at up to a few rad/s) the positions agree with the float64 track to 0.2 µm."""
+    rng = np.random.default_rng(3)
+    vel, rate = rng.normal(0.0, 0.05, (101, H, 3)), rng.normal(0.0, 1.0, (101, H, 3))
+    now = (rng.normal(0.0, 0.05, 3), np.zeros(3), rng.normal(0.0, 0.05, 3), rng.normal(0.0, 0.5, 3))
+    r_bg = rotvec_to_matrix(rng.normal(0.0, 1.0, 3))
+    pos64, pos32 = np.zeros((101, H, 3)), np.zeros((101, H, 3), np.float32)
+    track_static_object(*now, vel, rate, LEVER, r_bg, pos64)
+    track_static_object(*now, vel.astype(np.float32), rate.astype(np.float32), LEVER, r_bg, pos32)
+    assert np.abs(pos64).max() > 0.05
+    np.testing.assert_allclose(pos32, pos64, rtol=0, atol=2e-7)
+
+
+def test_the_objects_rotation_is_the_hulls_turn_composed_with_the_present_one():
+    """R_bgᵀ R_kᵀ R_bg R_rel(t), against the matrices, for every kind of turn: none, small, fast,
+    and an object already turned by nearly and exactly a half turn (angles stay in [0, π])."""
     rng = np.random.default_rng(0)
-    axes = rng.normal(size=(200, 3))
-    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    angles = np.concatenate([rng.uniform(0, np.pi - 1e-2, 197), [0.0, np.pi - 1e-4, np.pi]])
-    rv = axes * angles[:, None]
-    back = matrix_to_rotvec(rotvec_to_matrix(rv))
-    same = np.isclose(np.linalg.norm(back - rv, axis=1), 0, atol=1e-6) | (angles > np.pi - 1e-3) \
-        & np.isclose(np.abs(np.sum(back * rv, axis=1)), angles ** 2, atol=1e-3)
-    assert same.all()
-    np.testing.assert_allclose(rotvec_to_matrix(back), rotvec_to_matrix(rv), atol=1e-6)
+    worst = 0.0
+    for trial in range(120):
+        rates = rng.normal(0.0, (0.01, 0.3, 2.0)[trial % 3], (3, H, 3))
+        if trial % 7 == 0:
+            rates[:] = 0.0
+        r_bg = rotvec_to_matrix(rng.normal(0.0, 1.0, 3))
+        r0 = rng.normal(0.0, 1.0, 3)
+        if trial % 5 == 0:
+            r0 *= (np.pi - 1e-5, np.pi)[trial % 2] / np.linalg.norm(r0)
+        if trial % 11 == 0:
+            r0[:] = 0.0
+        w0 = rng.normal(0.0, 0.3, 3)
+        rot = np.zeros((3, H, 3))
+        track_static_object(np.zeros(3), r0, np.zeros(3), w0, rates, rates, LEVER, r_bg, None, rot)
+        w_m = 0.5 * (rates + np.concatenate([np.broadcast_to(w0, (3, 1, 3)), rates[:, :-1]], axis=1))
+        theta = np.cumsum(w_m * DT_S, axis=1)
+        truth = r_bg.T @ np.swapaxes(rotvec_to_matrix(theta), -1, -2) @ r_bg @ rotvec_to_matrix(r0)
+        worst = max(worst, float(np.abs(rotvec_to_matrix(rot) - truth).max()))
+        assert np.linalg.norm(rot, axis=-1).max() <= np.pi + 1e-12
+    assert worst < 1e-12
 
 
 def test_rotate_applies_the_rotation_and_its_inverse_without_the_matrix():
