@@ -548,9 +548,12 @@ class Planner:
         kin = c.object_from_kinematics and bool(np.isfinite(x).all())
         fo = FULL
         if kin:  # every candidate's object position (J_pulse); the rotation only for the chosen one
-            track_static_object(st[fo.object_pos], st[fo.object_rot], st[fo.velocity], st[fo.angular_rate],
-                                x[:, :, fo.velocity], x[:, :, fo.angular_rate], self._lever, self._r_bg,
-                                x[:, :, fo.object_pos])
+            # Tracked in float32: a wildly out-of-range prediction can overflow into inf/NaN there,
+            # which the output check right below rejects as it rejects the prediction itself.
+            with np.errstate(over="ignore", invalid="ignore"):
+                track_static_object(st[fo.object_pos], st[fo.object_rot], st[fo.velocity], st[fo.angular_rate],
+                                    x[:, :, fo.velocity], x[:, :, fo.angular_rate], self._lever, self._r_bg,
+                                    x[:, :, fo.object_pos])
         t1 = time.perf_counter()
         if not self._output_ok(x):
             return None
