@@ -13,7 +13,7 @@ dynamics decide how the hull moves, kinematics says where that leaves the object
 Vectorised over the candidate batch and the horizon, in component-major arrays (3, H, B): on the
 planner's (101, 20) batches numpy's cost is in the number of calls and in strided reads, so each
 component is one contiguous array, sums over the horizon are one product with a triangular matrix
-(numpy's cumsum takes four times as long), and the positions are computed in the predictions' own
+(numpy's cumsum on such short rows is several times slower), and the positions are computed in the predictions' own
 float32 (within 0.2 µm of the same track in float64, tests/test_runtime_reach.py). Writes into
 caller-owned arrays.
 """
