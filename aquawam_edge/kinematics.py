@@ -13,12 +13,14 @@ dynamics decide how the hull moves, kinematics says where that leaves the object
 Vectorised over the candidate batch and the horizon, in component-major arrays (3, H, B): on the
 planner's (101, 20) batches numpy's cost is in the number of calls and in strided reads, so each
 component is one contiguous array, sums over the horizon are one product with a triangular matrix
-(numpy's cumsum on such short rows is several times slower), and the positions are computed in the predictions' own
-float32 (within 0.2 µm of the same track in float64, tests/test_runtime_reach.py). Writes into
-caller-owned arrays.
+(numpy's cumsum on such short rows is several times slower), and the positions are computed in the
+predictions' own float32 (within 0.2 µm of the same track in float64, tests/test_runtime_reach.py).
+Writes into caller-owned arrays.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
@@ -75,9 +77,17 @@ def _step_means(now: np.ndarray, ahead: np.ndarray, scale: float) -> np.ndarray:
     return m
 
 
+@functools.lru_cache(maxsize=8)
+def _lower_ones(n: int, dtype: np.dtype) -> np.ndarray:
+    """The (n, n) lower triangle of ones, made once per size and precision (read-only)."""
+    tri = np.tri(n, dtype=dtype)
+    tri.setflags(write=False)
+    return tri
+
+
 def _running_sum(x: np.ndarray) -> np.ndarray:
     """(3, H, B) → Σ_{j ≤ k} x[:, j] at every step k (a product with the lower triangle of ones)."""
-    return np.matmul(np.tri(x.shape[1], dtype=x.dtype), x)
+    return np.matmul(_lower_ones(x.shape[1], x.dtype), x)
 
 
 def _hull_turn(rate_body_rad_s: np.ndarray, rates: np.ndarray, dt_s: float = DT_S) -> tuple[np.ndarray, np.ndarray]:
@@ -88,14 +98,17 @@ def _hull_turn(rate_body_rad_s: np.ndarray, rates: np.ndarray, dt_s: float = DT_
     return _running_sum(w_m), w_m
 
 
+def _quaternion(rv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The unit quaternions (w, v) of rotation vectors given component first, (3, ...)."""
+    ang = np.sqrt(np.sum(rv * rv, axis=0)) + _TINY_ANGLE
+    return np.cos(0.5 * ang), rv * (np.sin(0.5 * ang) / ang)
+
+
 def _compose_turns(turn: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
     """exp([turn_k]×) R(rotvec) as rotation vectors (3, ...) with angles in [0, π], by unit
     quaternions (float64): turn (3, ...), rotvec (3,)."""
-    ang = np.sqrt(np.sum(turn * turn, axis=0)) + _TINY_ANGLE
-    pw = np.cos(0.5 * ang)
-    pv = turn * (np.sin(0.5 * ang) / ang)
-    a0 = float(np.sqrt(rotvec @ rotvec)) + _TINY_ANGLE
-    qw, qv = np.cos(0.5 * a0), rotvec * (np.sin(0.5 * a0) / a0)
+    pw, pv = _quaternion(turn)
+    qw, qv = _quaternion(rotvec)
     w = pw * qw - (qv[0] * pv[0] + qv[1] * pv[1] + qv[2] * pv[2])
     v = pv * qw
     v += pw[None] * qv.reshape((3,) + (1,) * pw.ndim)

@@ -127,12 +127,14 @@ def profile_workload(prof: Profiler, observations: list, mode: str, runs: int, w
         j = i - warmup
         totals[j] = total
         for piece, sec in s.items():
-            spent.setdefault(piece, np.zeros(runs))[j] = sec
+            if piece not in spent:
+                spent[piece] = np.zeros(runs)
+            spent[piece][j] = sec
             calls[piece] = calls.get(piece, 0) + c[piece]
     p50 = float(np.median(totals)) * 1e3
     pieces = {piece: {"calls_per_decision": calls[piece] / runs, "p50_ms": float(np.median(v)) * 1e3,
                       "share": float(np.median(v)) * 1e3 / p50} for piece, v in spent.items()}
-    other = totals - sum(spent.values()) if spent else totals
+    other = totals - sum(spent.values())
     return {"runs": runs, "decision_p50_ms": p50, "pieces": pieces, "other_p50_ms": float(np.median(other)) * 1e3}
 
 
@@ -165,12 +167,13 @@ def table(res: dict) -> str:
         lines.append(f"  {'piece':<14} {'calls':>6} {'p50 ms':>8} {'share':>6}")
         for piece, p in sorted(r["pieces"].items(), key=lambda kv: -kv[1]["p50_ms"]):
             lines.append(f"  {piece:<14} {p['calls_per_decision']:>6.2f} {p['p50_ms']:>8.3f} {p['share']:>6.1%}")
-        lines.append(f"  {'other':<14} {'':>6} {r['other_p50_ms']:>8.3f} {r['other_p50_ms'] / r['decision_p50_ms']:>6.1%}")
+        other = r["other_p50_ms"]
+        lines.append(f"  {'other':<14} {'':>6} {other:>8.3f} {other / r['decision_p50_ms']:>6.1%}")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from benchmarks.latency import shipped_bundle
+    from benchmarks.latency import given_or_shipped_bundle
 
     p = argparse.ArgumentParser(prog="python -m benchmarks.decision_profile", description=__doc__.splitlines()[0])
     p.add_argument("--bundle", type=Path, default=None, help="model bundle (default: the shipped one)")
@@ -180,10 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-pin", action="store_true", help="leave the shards' threads to the OS")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
     args = p.parse_args(argv)
-    bundle = args.bundle or shipped_bundle()
-    if bundle is None:
-        raise SystemExit("no bundle in models/ and none given (--bundle)")
-    res = measure(bundle, args.runs, args.warmup, args.gap_ms / 1e3, pin=not args.no_pin)
+    res = measure(given_or_shipped_bundle(args.bundle), args.runs, args.warmup, args.gap_ms / 1e3,
+                  pin=not args.no_pin)
     print(table(res))
     if args.json:
         atomic_write_text(args.json, json.dumps(res, indent=2))

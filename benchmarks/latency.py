@@ -113,6 +113,14 @@ def shipped_bundle() -> Path | None:
     return found[0] if found else None
 
 
+def given_or_shipped_bundle(path: Path | None) -> Path:
+    """``path``, or the shipped bundle when none is given; stops if there is neither."""
+    bundle = path or shipped_bundle()
+    if bundle is None:
+        raise SystemExit("no bundle in models/ and none given (--bundle)")
+    return bundle
+
+
 def resolve_bundle(path: Path | None, tmp: Path) -> tuple[Path, str]:
     """(bundle folder, where it came from); a random one needs torch (export.random_bundle)."""
     if path is not None:

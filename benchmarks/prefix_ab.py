@@ -65,7 +65,7 @@ def measure(bundle_path: Path, runs: int, warmup: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from benchmarks.latency import shipped_bundle
+    from benchmarks.latency import given_or_shipped_bundle
 
     p = argparse.ArgumentParser(prog="python -m benchmarks.prefix_ab", description=__doc__.splitlines()[0])
     p.add_argument("--bundle", type=Path, default=None, help="model bundle (default: the shipped one)")
@@ -73,10 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=count, default=20, help="untimed calls first")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
     args = p.parse_args(argv)
-    bundle = args.bundle or shipped_bundle()
-    if bundle is None:
-        raise SystemExit("no bundle in models/ and none given (--bundle)")
-    res = measure(bundle, args.runs, args.warmup)
+    res = measure(given_or_shipped_bundle(args.bundle), args.runs, args.warmup)
     for name in ("cruise_decision", "pulse_decision"):
         r = res[name]
         print(f"{name:<16} with {r['p50_ms']:.2f} ms, without {r['without_p50_ms']:.2f} ms (p50); median change "
