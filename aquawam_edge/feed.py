@@ -41,6 +41,17 @@ def release(commands: np.ndarray, step: Any) -> np.ndarray:
     return commands
 
 
+def next_history(history: np.ndarray, state: np.ndarray, command: np.ndarray) -> np.ndarray:
+    """The history (16, 48) an observation one tick on will bring if ``command`` (13,) is applied
+    after ``state`` (35,): ``history``'s rows moved up by one, the last (state, command), as
+    :meth:`ProgramFeed.observe` pushes it then. A new array."""
+    out = np.empty_like(history)
+    out[:-1] = history[1:]
+    out[-1, : FULL.dim] = state
+    out[-1, FULL.dim:] = command
+    return out
+
+
 class ProgramFeed:
     """The planner's inputs, kept step by step; one instance per episode.
 

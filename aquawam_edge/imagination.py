@@ -169,8 +169,11 @@ class OnnxPredictor:
         self.gru_split: GruSplitSessions | None = None
         #: Why prepare_history does nothing ("" while the GRU split is in use; networks_from_bundle's).
         self.history_prefix_note = "not set up"
-        #: Tokens computed since start: "whole" over the 16 rows, "rest" from a prepared prefix's state.
-        self.token_runs = {"whole": 0, "rest": 0}
+        #: Tokens computed since start: "whole" over the 16 rows, "rest" from a prepared prefix's state;
+        #: "ahead": imagine() calls on a new history whose token prepare_token had computed (counted
+        #: also where it was computed, whole or rest).
+        self.token_runs = {"whole": 0, "rest": 0, "ahead": 0}
+        self._token_ahead = False  # the token buffers hold prepare_token's, not yet used by imagine()
         self._prefix_rows = 0  # rows of the prepared prefix (prepare_history); 0: none prepared
         self.min_shard = min_shard
         self.cpus = cpus
@@ -369,20 +372,44 @@ class OnnxPredictor:
         session.run_with_iobinding(binding)
         self.token_runs[kind] += 1
 
+    def prepare_token(self, history: np.ndarray) -> bool:
+        """history (16, S+13): the history of a decision to come, as it will be. Computes its token
+        now, between decisions (from the prepared prefix where it begins with it), so that an
+        imagine() on exactly this history finds it computed; an imagine() on another history
+        computes its own, as without. False, and nothing done, without the token split."""
+        if self.token_split is None:
+            return False
+        if history.shape != self._history.shape[1:]:
+            raise ValueError(f"history {history.shape}: need {self._history.shape[1:]}")
+        if not (self._token_valid and np.array_equal(self._history[0], history)):
+            self._compute_token(history)
+            self._token_ahead = True
+        return True
+
+    def _compute_token(self, history: np.ndarray) -> None:
+        """The token of ``history`` into the token buffers: from the prepared prefix's state over the
+        other rows where the history begins with the prefix's rows, else whole."""
+        split = self.token_split
+        self._token_valid = False
+        self._history[0] = history
+        n = self._prefix_rows
+        if n and np.array_equal(self._prefix_seen[0, :n], history[:n]):
+            gru, rest = self.gru_split, self._rest[:, n:]
+            rest[0] = history[n:]
+            self._run_token(gru.suffix.session, self._suffix_binding,
+                            {"history": rest, gru.state_in: self._prefix_state}, "rest")
+        else:
+            self._run_token(split.token.session, self._token_binding, {"history": self._history}, "whole")
+        self._token_valid = True
+
     def _imagine_split(self, history: np.ndarray, acts: np.ndarray, out: np.ndarray) -> np.ndarray:
         split = self.token_split
-        if not (self._token_valid and np.array_equal(self._history[0], history)):
-            self._token_valid = False
-            self._history[0] = history
-            n = self._prefix_rows
-            if n and np.array_equal(self._prefix_seen[0, :n], history[:n]):
-                gru, rest = self.gru_split, self._rest[:, n:]
-                rest[0] = history[n:]
-                self._run_token(gru.suffix.session, self._suffix_binding,
-                                {"history": rest, gru.state_in: self._prefix_state}, "rest")
-            else:
-                self._run_token(split.token.session, self._token_binding, {"history": self._history}, "whole")
-            self._token_valid = True
+        if self._token_valid and np.array_equal(self._history[0], history):
+            if self._token_ahead:
+                self.token_runs["ahead"] += 1
+        else:
+            self._compute_token(history)
+        self._token_ahead = False
         self._run_sharded(split.rollout.session, self._rollout_bindings,
                           {"state": self._state, **dict(zip(split.frontier, self._token_out))}, acts, out)
         return out
@@ -390,8 +417,8 @@ class OnnxPredictor:
 
 def token_runs(predictors) -> dict[str, int] | None:
     """The tokens ``predictors`` computed since start-up, summed (OnnxPredictor.token_runs: whole
-    over the 16 rows, or the rest after the rows prepared between decisions); None if one of them
-    does not count."""
+    over the 16 rows, or the rest after the rows prepared between decisions; and how many of them
+    were computed ahead, before the decision that used them); None if one of them does not count."""
     runs = [getattr(p, "token_runs", None) for p in predictors]
     if any(r is None for r in runs):
         return None

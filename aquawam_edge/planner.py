@@ -193,6 +193,8 @@ class Planner:
         self._state = np.zeros(S_FULL, np.float32)
         self._history = np.zeros((HISTORY, S_FULL + COMMAND_DIM), np.float32)
         self._hist_veh = np.zeros((HISTORY, S_VEH + COMMAND_DIM), np.float32)
+        self._next_full = np.zeros_like(self._history)  # prepare_next's rows, as each predictor takes them
+        self._next_veh = np.zeros_like(self._hist_veh)
         self._scores = np.zeros(2 * c.cruise.n_candidates, np.float32)
         self._pulse_scores = np.zeros(c.pulse.max_candidates, np.float32)
         self.trim_body = np.zeros(3)  # the station-keeping trim within reach (candidates.PulseConfig)
@@ -351,7 +353,8 @@ class Planner:
           the state this decision's chosen future reaches K steps on).
         - The token's GRU over the rows the next decision's history will begin with if it comes K
           steps on, as the plan's cadence has it: this one's last 16 − K (a predictor's
-          prepare_history, where it has one).
+          prepare_history, where it has one). The whole token, once the next history is known
+          (the tick before the next decision), is :meth:`prepare_next`'s.
 
         Optional: a decision does what was not prepared itself, with the same result; a history
         that begins otherwise (an early decision on a new goal, rows that blind flight fills anew)
@@ -375,6 +378,32 @@ class Planner:
                 return False
             piece()
         return True
+
+    def prepare_next(self, history: np.ndarray) -> bool:
+        """history (16, 48): the next decision's history as its observation will bring it, known one
+        tick before (its last row pairs the state now with the command being applied: the bridge's
+        decision worker, DecisionWorker.ahead). The token of the predictor that imagined last, for
+        the rows that decision will give it, computed now (a predictor's prepare_token), so the
+        decision finds it done. Rows that decision would fill from its own state (a velocity the DVL
+        did not give, an object unseen: non-finite) are not known yet: nothing is done then. A
+        decision whose history is not exactly this one, or that imagines with the other predictor,
+        computes its own token, as without. Returns whether a token was computed."""
+        if self._imagined is None:
+            return False
+        net = self._imagined[0]
+        ahead = getattr(net, "prepare_token", None)
+        h = np.asarray(history)
+        if ahead is None or h.shape != self._history.shape:
+            return False
+        if net.state_dim == S_VEH:
+            rows = self._next_veh
+            rows[:, :S_VEH], rows[:, S_VEH:] = h[:, :S_VEH], h[:, S_FULL:]
+        else:
+            rows = self._next_full
+            rows[:] = h
+        if not np.isfinite(rows).all():
+            return False
+        return bool(ahead(rows))
 
     def withdraw(self) -> None:
         """The last decision's plan was not flown (the bridge dropped it as late): if it became

@@ -29,7 +29,7 @@ from aquawam_edge.bundle import PRECISIONS
 from aquawam_edge.cli_args import count, host_port, positive_float, positive_int, seconds, unwritable_file
 from aquawam_edge.deadreckon import BlindPosition
 from aquawam_edge.errors import AquawamError
-from aquawam_edge.feed import ProgramFeed, goal_key, release
+from aquawam_edge.feed import ProgramFeed, goal_key, next_history, release
 from aquawam_edge.planner import Observation, Planner, PlannerConfig
 from aquawam_edge.validation import InputBounds
 
@@ -92,6 +92,8 @@ class _PlannerSource:
         self.monitor = monitor or LatencyMonitor()
         self.timings: list = []
         self.prepare_ms: list[float] = []  # each idle()'s Planner.prepare, ms
+        self.ahead_ms: list[float] = []  # each ahead()'s Planner.prepare_next, ms
+        self.aheads_used = 0  # ahead() calls that computed a token (Planner.prepare_next said so)
         # prepares stopped early: a request came (the decision did the rest), or the worker closed
         self.prepare_cut = 0
         self.modes: dict[str, int] = {}
@@ -134,6 +136,22 @@ class _PlannerSource:
             self.prepare_cut += 1
         self.prepare_ms.append((time.perf_counter() - t0) * 1e3)
 
+    def ahead(self, context, command: np.ndarray) -> None:
+        """The tick before a decision (the bridge's decision worker, DecisionWorker.ahead): the
+        next decision's history from this tick's context and the command just sent (feed.next_history),
+        its token computed now (Planner.prepare_next), timed."""
+        rows = self._rows(context)
+        if rows is None:
+            return
+        t0 = time.perf_counter()
+        self.aheads_used += int(self.planner.prepare_next(next_history(rows[1], rows[0], command)))
+        self.ahead_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def _rows(self, context) -> tuple[np.ndarray, np.ndarray] | None:
+        """(s_t (35,), the history (16, 48)) of a tick's context, None where it has none to plan
+        from (each source's own context; here, none)."""
+        return None
+
     def token_runs(self) -> dict[str, int] | None:
         """Tokens the planner's predictors computed since start-up (imagination.token_runs)."""
         from aquawam_edge.imagination import token_runs
@@ -143,8 +161,11 @@ class _PlannerSource:
     def latency_ms(self) -> dict[str, float | int]:
         tot = np.array([t.total_ms for t in self.timings]) if self.timings else np.zeros(1)
         prep = np.array(self.prepare_ms) if self.prepare_ms else np.zeros(1)
+        ahead = np.array(self.ahead_ms) if self.ahead_ms else np.zeros(1)
         return {"decisions": len(self.timings), "prepare_p50_ms": float(np.percentile(prep, 50)),
                 "prepare_max_ms": float(prep.max()), "prepare_cut": self.prepare_cut,
+                "ahead_p50_ms": float(np.percentile(ahead, 50)), "ahead_max_ms": float(ahead.max()),
+                "aheads": self.aheads_used,
                 "p50_ms": float(np.percentile(tot, 50)), "p99_ms": float(np.percentile(tot, 99)),
                 "max_ms": float(tot.max())}
 
@@ -169,6 +190,9 @@ class RuntimeSource(_PlannerSource):
 
         self.feed.observe(pad_to_full(st.vehicle_vector()[None])[0], applied_command=st.last_command)
         return TickNote(False, (self.feed.state.copy(), self.feed.history.copy()))
+
+    def _rows(self, context):
+        return context
 
     def __call__(self, inp):
         started = inp.requested_s
@@ -294,6 +318,10 @@ class ProgramSource(_PlannerSource):
             return TickNote(False, None)  # nothing to plan from yet: no plan, the bridge's failsafe acts
         obs = self.feed.observation(self.step, att, st.dvl_valid, copy=True)
         return TickNote(self.feed.goal_changed(self.step), (self.step, obs, st.last_command.copy()))
+
+    def _rows(self, context):
+        step, obs, _ = context
+        return None if step.done else (obs.state, obs.history)
 
     def __call__(self, inp):
         started = inp.requested_s

@@ -1,12 +1,13 @@
 """Where a decision's time goes: the pieces of the cruise and the pulse decision, timed inside decide().
 
     .venv/bin/python -m benchmarks.decision_profile [--bundle B] [--runs 300] [--warmup 20] [--gap-ms 2]
-        [--no-pin] [--json PATH]
+        [--no-pin] [--no-token-ahead] [--json PATH]
 
 One planner over the bundle, as the runtime builds it (two batch shards, pinned unless --no-pin, the
 token split and its prepared rows), decides on `benchmarks.latency`'s scenes (64 observations K steps
 apart on one descent). Each decision follows a pause of --gap-ms and is followed by its untimed
-prepare(), as in `aquawam bench`. The pieces are wrapped on this planner, its candidate sets and its
+prepare() and, unless --no-token-ahead, the next decision's token on its history (Planner.prepare_next,
+the bridge's tick before a decision), as in `aquawam bench`. The pieces are wrapped on this planner, its candidate sets and its
 predictors, and also the planner module's score and track functions. A piece is timed only while
 decide() runs: what prepare() does between decisions is not counted. The pieces are the input check,
 the candidates' build, the token, the rollout, the object track, the scores, the output check and the
@@ -111,7 +112,8 @@ class Profiler:
         self._undo = []
 
 
-def profile_workload(prof: Profiler, observations: list, mode: str, runs: int, warmup: int, gap_s: float) -> dict:
+def profile_workload(prof: Profiler, observations: list, mode: str, runs: int, warmup: int, gap_s: float,
+                     ahead: bool = True) -> dict:
     totals = np.empty(runs)
     spent: dict[str, np.ndarray] = {}
     calls: dict[str, int] = {}
@@ -122,6 +124,8 @@ def profile_workload(prof: Profiler, observations: list, mode: str, runs: int, w
         if d.mode != mode:
             raise SystemExit(f"the benchmark scene meant a {mode} decision, got {d.mode}: {d.reason}")
         prof.planner.prepare()
+        if ahead:  # the tick before the next decision (benchmarks.latency.Cycle.between)
+            prof.planner.prepare_next(observations[(i + 1) % len(observations)].history)
         if i < warmup:
             continue
         j = i - warmup
@@ -138,7 +142,7 @@ def profile_workload(prof: Profiler, observations: list, mode: str, runs: int, w
     return {"runs": runs, "decision_p50_ms": p50, "pieces": pieces, "other_p50_ms": float(np.median(other)) * 1e3}
 
 
-def measure(bundle_path: Path, runs: int, warmup: int, gap_s: float, pin: bool = True) -> dict:
+def measure(bundle_path: Path, runs: int, warmup: int, gap_s: float, pin: bool = True, ahead: bool = True) -> dict:
     from aquawam_edge.bundle import load_bundle
     from aquawam_edge.imagination import networks_from_bundle
     from aquawam_edge.sessions import SessionConfig
@@ -150,12 +154,12 @@ def measure(bundle_path: Path, runs: int, warmup: int, gap_s: float, pin: bool =
     prof = Profiler(nets.planner())
     try:
         out = {name: profile_workload(prof, rolling_histories(scene(visible)), name.split("_")[0], runs, warmup,
-                                      gap_s) for name, visible in WORKLOADS}
+                                      gap_s, ahead) for name, visible in WORKLOADS}
     finally:
         prof.close()
     out["token_runs"] = token_runs(nets)
     out["shards"], out["cpus"] = nets.vehicle.shards, list(nets.cpus) if nets.cpus else None
-    out["machine"], out["gap_ms"] = machine_info(), gap_s * 1e3
+    out["machine"], out["gap_ms"], out["token_ahead"] = machine_info(), gap_s * 1e3, ahead
     return out
 
 
@@ -181,10 +185,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=count, default=20, help="untimed decisions first")
     p.add_argument("--gap-ms", type=nonnegative_float, default=2.0, help="an untimed pause before each decision")
     p.add_argument("--no-pin", action="store_true", help="leave the shards' threads to the OS")
+    p.add_argument("--no-token-ahead", action="store_true",
+                   help="leave each decision's token to the decision (as `aquawam bench --no-token-ahead`)")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
     args = p.parse_args(argv)
     res = measure(given_or_shipped_bundle(args.bundle), args.runs, args.warmup, args.gap_ms / 1e3,
-                  pin=not args.no_pin)
+                  pin=not args.no_pin, ahead=not args.no_token_ahead)
     print(table(res))
     if args.json:
         atomic_write_text(args.json, json.dumps(res, indent=2))

@@ -137,10 +137,13 @@ def _print(name: str, r: dict) -> None:
           f"p50/p99/max {lat['p50_ms']:.1f}/{lat['p99_ms']:.1f}/{lat['max_ms']:.1f} ms; command period p50/p99 "
           f"{r['command_period_ms']['p50']:.1f}/{r['command_period_ms']['p99']:.1f} ms; late plans {r['late_plans']} "
           f"({r.get('continued_steps', 0)} steps of a plan's continuation offered instead), replans {r['replans']}"
-          + (f"; tokens whole/from the prepared rows {r['token_runs']['whole']}/{r['token_runs']['rest']}"
+          + (f"; tokens whole/from the prepared rows {r['token_runs']['whole']}/{r['token_runs']['rest']}, "
+             f"{r['token_runs'].get('ahead', 0)} of them found by a decision, computed the tick before it"
              if r.get("token_runs") else "")
           + f"; prepare() between decisions p50/max {lat['prepare_p50_ms']:.1f}/{lat['prepare_max_ms']:.1f} ms, "
-          f"{lat.get('prepare_cut', 0)} stopped early (a request, or the end)")
+          f"{lat.get('prepare_cut', 0)} stopped early (a request, or the end)"
+          + (f"; the tick before a decision p50/max {lat['ahead_p50_ms']:.1f}/{lat['ahead_max_ms']:.1f} ms"
+             if "ahead_p50_ms" in lat else ""))
 
 
 def _check_bundle(bundle: str) -> None:

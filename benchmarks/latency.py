@@ -9,7 +9,8 @@ disturbance token once, as a vehicle's every decision does, and both frameworks 
 decision's imagine calls (benchmarks.torch_eager.TorchPredictor does as the onnxruntime split at the
 token does). Its first 16 − K rows are the last decision's last ones, so the GRU over them is run by
 the ``prepare()`` after the last decision (below) where the predictor can (both frameworks can); the
-JSON's ``token_runs`` counts the tokens computed whole and from such a prefix. imagine() alone runs
+JSON's ``token_runs`` counts the tokens computed whole and from such a prefix, and the decisions
+that found theirs computed before they came (``ahead``, below). imagine() alone runs
 on one history, its token computed once, as a decision's second round. (Before 2026-12-15 19:13 the
 decisions repeated one observation: onnxruntime's token was never recomputed while torch's was,
 twice per decision; until 19:50 they cycled through 8 histories that shared no rows.) Each is run
@@ -20,7 +21,10 @@ B = 128 are then timed again with onnxruntime alone (``alone`` in the JSON), as 
 second framework's weights go through the caches between two decisions. After each decision its
 planner's ``prepare()`` runs untimed, as the runtime runs it after publishing a decision (the next
 decision's random draws and the GRU over the rows its history will share,
-aquawam_edge.planner.Planner.prepare). The fp32 matmul peak is measured first, before the runtime's sessions exist,
+aquawam_edge.planner.Planner.prepare), and then, unless ``--no-token-ahead``, the next decision's
+token on its history, as the bridge's decision worker computes it the tick before that decision
+(``Cycle.between``, Planner.prepare_next; since 2026-12-24 session 36: decision figures before it
+include the token's last rows, ≈ 0.4 ms). The fp32 matmul peak is measured first, before the runtime's sessions exist,
 again right before and right after each alone block with a FLOP count (``matmul_around_gflops``),
 and after the last workload; the highest is the peak the FLOP rates are a fraction of (this host's
 speed drifts over a run's minutes, and the higher peak gives the lower, safer fraction). An alone
@@ -36,7 +40,6 @@ B = 128, measured in this run).
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import math
 import os
@@ -91,6 +94,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-history-prefix", action="store_true",
                    help="compute every decision's token over all 16 rows, not from the GRU state over the rows "
                         "it shares with the last decision's history (prepared between decisions)")
+    p.add_argument("--no-token-ahead", action="store_true",
+                   help="leave each decision's token to the decision, not computed the tick before it on the "
+                        "history the bridge then knows (Planner.prepare_next)")
     p.add_argument("--gap-ms", type=nonnegative_float, default=2.0,
                    help="untimed pause before each timed call, ms (default 2; see measure())")
     p.add_argument("--block", type=positive_int, default=1,
@@ -174,10 +180,26 @@ def rolling_histories(obs, n: int = N_HISTORIES) -> list:
     return [replace(obs, history=rows[K * i: K * i + HISTORY].copy()) for i in range(n)]
 
 
-def cycling(planner, observations: list):
-    """A decision workload: each call decides on the next observation of the cycle."""
-    it = itertools.cycle(observations)
-    return lambda: planner.decide(next(it))
+class Cycle:
+    """A decision workload: each call decides on the next observation of the cycle. ``between``:
+    the untimed work a vehicle does before its next decision, as the bridge's decision worker does
+    it: the planner's prepare() after publishing, then, with ``ahead``, the tick before the next
+    decision, that decision's token on its history (Planner.prepare_next; the bridge knows that
+    history then: DecisionWorker.ahead)."""
+
+    def __init__(self, planner, observations: list, ahead: bool = True) -> None:
+        self.planner, self.observations, self.ahead = planner, observations, ahead
+        self.i = 0
+
+    def __call__(self):
+        obs = self.observations[self.i]
+        self.i = (self.i + 1) % len(self.observations)
+        return self.planner.decide(obs)
+
+    def between(self) -> None:
+        self.planner.prepare()
+        if self.ahead:
+            self.planner.prepare_next(self.observations[self.i].history)
 
 
 # --- measuring -----------------------------------------------------------------------------------
@@ -344,23 +366,23 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         rng = np.random.default_rng(0)
         st, hist = cruise.state[: VEHICLE.dim].copy(), np.concatenate(
             [cruise.history[:, : VEHICLE.dim], cruise.history[:, FULL.dim:]], axis=1)
-        workloads: dict[str, tuple] = {
-            "cruise_decision": (cycling(ort_planner, cruises),
-                                unpinned(cycling(torch_planner, cruises)) if torch_planner else None),
-            "pulse_decision": (cycling(ort_planner, pulses),
-                               unpinned(cycling(torch_planner, pulses)) if torch_planner else None),
-        }
+        ahead = not args.no_token_ahead
+        cycles = {name: [Cycle(p, observations, ahead) for p in filter(None, (ort_planner, torch_planner))]
+                  for name, observations in (("cruise_decision", cruises), ("pulse_decision", pulses))}
+        workloads: dict[str, tuple] = {name: (c[0], unpinned(c[1]) if len(c) > 1 else None)
+                                       for name, c in cycles.items()}
         for b in batches:
             acts = (COMMAND_LOW + rng.uniform(size=(b, H, COMMAND_DIM)) * (COMMAND_HIGH - COMMAND_LOW)).astype(np.float32)
             workloads[f"imagine_b{b}"] = ((lambda a=acts: nets.vehicle.imagine(st, hist, a)),
                                           unpinned(lambda a=acts: twins["vehicle"].imagine(st, hist, a)) if twins else None)
 
-        # After each decision the runtime prepares the next (Planner.prepare, untimed here as there).
-        prepares = {"onnxruntime": ort_planner.prepare,
-                    **({"torch": unpinned(torch_planner.prepare)} if torch_planner else {})}
-
+        # After each decision the runtime prepares the next, and computes its token the tick before
+        # it (Cycle.between: untimed here as there).
         def after(workload: str) -> dict | None:
-            return prepares if workload.endswith("_decision") else None
+            c = cycles.get(workload)
+            if c is None:
+                return None
+            return {"onnxruntime": c[0].between, **({"torch": unpinned(c[1].between)} if len(c) > 1 else {})}
 
         def start(workload: str) -> None:
             """Before a cruise workload: no object anchored. The pulse scene's object would stay in
@@ -444,6 +466,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             "token_split": nets.vehicle.token_split is not None,
             "history_prefix": nets.vehicle.gru_split is not None,
             "history_prefix_note": nets.vehicle.history_prefix_note,
+            "token_ahead": ahead,
             # each shard's measured speed relative to the caller's at the end (OnnxPredictor.cut)
             "part_speed": {"predictor_19": nets.vehicle.part_speed.round(3).tolist(),
                            "predictor_35": nets.full.part_speed.round(3).tolist()},
@@ -480,7 +503,8 @@ def table(doc: dict) -> str:
                 if doc.get("part_speed") and th.get("shards", 1) > 1 else "")
              + (f", pinned to CPUs {doc['pinned_cpus']}" if doc.get("pinned_cpus") else
                 (", not pinned" if th.get("shards", 1) > 1 else ""))
-             + f"; token split {doc['token_split']}, history prefix {doc.get('history_prefix')}; "
+             + f"; token split {doc['token_split']}, history prefix {doc.get('history_prefix')}, "
+             f"token ahead {doc.get('token_ahead')}; "
              f"{doc['torch_eager']['note']}",
              f"bundle: {doc['bundle']['source']}, predictors {doc.get('precision', 'float32')}"
              + (" (velocity within {} m/s of the fp32 graphs)".format(
@@ -515,7 +539,8 @@ def table(doc: dict) -> str:
     runs = {n: e["token_runs"] for n, e in doc["workloads"].items() if n.endswith("_decision") and e.get("token_runs")}
     if runs:
         lines += ["", "onnxruntime tokens computed (warm-up included; whole over 16 rows / the rest after a "
-                      "prepared prefix): " + ", ".join(f"{n} {r['whole']} / {r['rest']}" for n, r in runs.items())]
+                      "prepared prefix / of those, computed the tick before the decision): "
+                  + ", ".join(f"{n} {r['whole']} / {r['rest']} / {r.get('ahead', 0)}" for n, r in runs.items())]
     lines.append("")
     ok = doc["guard"]["ok"]
     lines.append(f"guard ({doc['guard']['rule']}): "

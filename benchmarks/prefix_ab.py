@@ -1,7 +1,9 @@
 """The decisions with and without the token's GRU run ahead over the rows a history shares with the
-last one, in one process, call by call.
+last one (or, with ``--lever ahead``, with and without the whole token computed the tick before),
+in one process, call by call.
 
-    .venv/bin/python -m benchmarks.prefix_ab [--bundle B] [--runs 300] [--warmup 20] [--json PATH]
+    .venv/bin/python -m benchmarks.prefix_ab [--bundle B] [--runs 300] [--warmup 20] [--lever prefix|ahead]
+        [--json PATH]
 
 Two planners over the same bundle, one whose predictors prepare the next history's first 16 − K
 rows between decisions (OnnxPredictor.prepare_history, Planner.prepare) and one whose predictors
@@ -12,6 +14,10 @@ call, each followed untimed by its prepare(). The host's drift then falls on bot
 tenths of a millisecond. Both planners must choose the same plans and futures, bit for bit, or it
 stops. Prints, and with ``--json`` writes, each workload's p50s, the median of the paired
 differences (with − without) and how many calls were faster.
+
+``--lever ahead``: both planners prepare the rows ahead; one of them also computes the next
+decision's token on its history after its prepare() (Planner.prepare_next, what the bridge's
+decision worker does the tick before a decision, DecisionWorker.ahead), so its decisions find it.
 """
 
 from __future__ import annotations
@@ -28,7 +34,10 @@ from aquawam_edge.atomic import atomic_write_text
 from aquawam_edge.cli_args import count, positive_int
 
 
-def measure(bundle_path: Path, runs: int, warmup: int) -> dict:
+LEVERS = ("prefix", "ahead")
+
+
+def measure(bundle_path: Path, runs: int, warmup: int, lever: str = "prefix") -> dict:
     from aquawam_edge.bundle import load_bundle
     from aquawam_edge.imagination import networks_from_bundle
     from aquawam_edge.sessions import SessionConfig
@@ -36,7 +45,10 @@ def measure(bundle_path: Path, runs: int, warmup: int) -> dict:
 
     bundle = load_bundle(bundle_path)
     config = SessionConfig(intra_op_threads=1, inter_op_threads=1)
-    nets = {on: networks_from_bundle(bundle, config, max_batch=256, history_prefix=on) for on in (True, False)}
+    if lever not in LEVERS:
+        raise ValueError(f"lever must be one of {LEVERS}, got {lever!r}")
+    ahead = lever == "ahead"
+    nets = {on: networks_from_bundle(bundle, config, max_batch=256, history_prefix=on or ahead) for on in (True, False)}
     if nets[True].vehicle.gru_split is None:
         raise SystemExit(f"{bundle_path}: its predictors have no GRU to run ahead (graph_split.split_at_gru)")
     planners = {on: n.planner() for on, n in nets.items()}
@@ -52,6 +64,8 @@ def measure(bundle_path: Path, runs: int, warmup: int) -> dict:
                 decided[on] = planners[on].decide(obs)
                 took = (time.perf_counter() - t0) * 1e3
                 planners[on].prepare()
+                if ahead and on:  # the tick before the next decision
+                    planners[on].prepare_next(observations[(i + 1) % len(observations)].history)
                 if i >= warmup:
                     ms[on][i - warmup] = took
             a, b = decided[True], decided[False]
@@ -61,6 +75,7 @@ def measure(bundle_path: Path, runs: int, warmup: int) -> dict:
         out[name] = {"p50_ms": float(np.median(ms[True])), "without_p50_ms": float(np.median(ms[False])),
                      "median_change_ms": float(np.median(diff)), "faster_calls": int((diff < 0).sum()), "runs": runs}
     out["token_runs"] = {str(on).lower(): token_runs(nets[on]) for on in nets}
+    out["lever"] = lever
     return out
 
 
@@ -71,16 +86,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bundle", type=Path, default=None, help="model bundle (default: the shipped one)")
     p.add_argument("--runs", type=positive_int, default=300, help="timed calls per workload and planner")
     p.add_argument("--warmup", type=count, default=20, help="untimed calls first")
+    p.add_argument("--lever", choices=LEVERS, default="prefix",
+                   help="prefix: the GRU over the shared rows run ahead (default); ahead: the whole token the "
+                        "tick before the decision, both planners with the prefix")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
     args = p.parse_args(argv)
-    res = measure(given_or_shipped_bundle(args.bundle), args.runs, args.warmup)
+    res = measure(given_or_shipped_bundle(args.bundle), args.runs, args.warmup, args.lever)
     for name in ("cruise_decision", "pulse_decision"):
         r = res[name]
         print(f"{name:<16} with {r['p50_ms']:.2f} ms, without {r['without_p50_ms']:.2f} ms (p50); median change "
               f"{r['median_change_ms']:+.2f} ms, faster in {r['faster_calls']}/{r['runs']} calls; the same plans")
-    print(f"tokens (whole / from the prepared rows): with {res['token_runs']['true']['whole']} / "
-          f"{res['token_runs']['true']['rest']}, without {res['token_runs']['false']['whole']} / "
-          f"{res['token_runs']['false']['rest']}")
+    with_, without = res["token_runs"]["true"], res["token_runs"]["false"]
+    print(f"{args.lever}: tokens (whole / from the prepared rows / of those, computed before their decision): "
+          f"with {with_['whole']} / {with_['rest']} / {with_['ahead']}, "
+          f"without {without['whole']} / {without['rest']} / {without['ahead']}")
     if args.json:
         atomic_write_text(args.json, json.dumps(res, indent=2))
         print(f"wrote {args.json}")

@@ -122,8 +122,9 @@ class TorchPredictor:
     A module in the inference form computes its token part once per history (``residual_bias``),
     as the onnxruntime predictor's split at the token does (aquawam_edge.graph_split): a decision's
     two rounds share it, a new history computes it again. With ``history_prefix`` it also runs the
-    GRU over a coming history's first rows ahead (prepare_history), as the onnxruntime predictor
-    does (OnnxPredictor.prepare_history). The paper's form runs whole."""
+    GRU over a coming history's first rows ahead (prepare_history), and a coming history's token
+    part (prepare_token), as the onnxruntime predictor does (OnnxPredictor.prepare_history,
+    prepare_token). The paper's form runs whole."""
 
     def __init__(self, model, history_prefix: bool = True) -> None:
         import torch
@@ -149,6 +150,18 @@ class TorchPredictor:
         with self._torch.inference_mode():
             _, state = self.model.encoder.gru(self._embedded(rows))
         self._prefix = (rows, state)
+        return True
+
+    def prepare_token(self, history: np.ndarray) -> bool:
+        """A coming history's token part, now (OnnxPredictor.prepare_token): an imagine() on that
+        history finds it computed. False, and nothing done, in the paper's form."""
+        if not self._split:
+            return False
+        h = np.ascontiguousarray(history, np.float32)
+        if self._history is None or not np.array_equal(self._history, h):
+            with self._torch.inference_mode():
+                self._bias = self._residual_bias(h)
+            self._history = h.copy()
         return True
 
     def _residual_bias(self, h: np.ndarray):

@@ -6,7 +6,10 @@ its own thread, asked every K = 5 ticks (0.5 s), so a planner that stalls never 
 command stream. A source may also have ``observe_tick(state) -> TickNote``, called on the command
 loop every tick (it must be cheap: a task program's bookkeeping, no inference): it sees every
 10 Hz state, and ``TickNote(replan=True)`` asks for a decision at this tick (a new goal), after
-which the K-tick cadence restarts. Timing contract:
+which the K-tick cadence restarts. A source with ``ahead(context, command)`` has it called on its
+decision thread after the tick before a scheduled decision, with that tick's context and the
+command just sent (the next decision's last history row is then known; the runtime computes its
+disturbance token there, off the decision's clock). Timing contract:
 
 - each tick (``period_s``, 10 Hz) sends the next command of the current plan; a plan is taken
   only if it arrives within ``decision_wait_s`` of being asked for, otherwise it is dropped as
@@ -165,7 +168,10 @@ class DecisionWorker:
     decision that needs no input); ``pending()`` says whether a request has come meanwhile, so the
     source can stop and leave the rest to the decision. The request is taken when idle returns.
     A source with a ``dropped()`` method has it called, before ``idle``, for a plan that came after
-    the bridge stopped waiting for it: the bridge never reads it, so the vehicle does not fly it."""
+    the bridge stopped waiting for it: the bridge never reads it, so the vehicle does not fly it.
+    A source with an ``ahead(context, command)`` method has it called for each :meth:`ahead` offer
+    (the tick before a decision), on this thread, when no request waits; a newer offer replaces
+    one not yet taken, and a request is always taken first."""
 
     def __init__(self, source: DecisionSource) -> None:
         self._source = source
@@ -174,10 +180,12 @@ class DecisionWorker:
         self._busy = False
         self._seq = 0
         self._result: tuple[int, Plan | None] | None = None
+        self._ahead: tuple[Any, np.ndarray] | None = None  # the offer ahead() left, not yet taken
         self._abandoned = 0  # the last request whose wait ended unanswered
         self._stop = False
         self.errors = 0  # decisions that raised
-        self.idle_errors = 0  # idle() and dropped() calls that raised
+        self.idle_errors = 0  # idle(), dropped() and ahead() calls that raised
+        self.aheads = 0  # ahead() calls made
         self.dropped = 0  # plans that came after their wait ended
         self.last_error = ""
         # An idle() without a parameter (this worker's earlier protocol) is called without pending.
@@ -200,6 +208,16 @@ class DecisionWorker:
     def source(self) -> DecisionSource:
         return self._source
 
+    def ahead(self, context: Any, command: np.ndarray) -> bool:
+        """Offer the source's ``ahead(context, command)`` work (the tick before a decision); False,
+        and nothing offered, when the source has no such method."""
+        if getattr(self._source, "ahead", None) is None:
+            return False
+        with self._cv:
+            self._ahead = (context, command)
+            self._cv.notify_all()
+        return True
+
     def pending(self) -> bool:
         """A request waits to be taken, or the worker is closing: what the source's idle asks."""
         return self._pending is not None or self._stop
@@ -218,10 +236,18 @@ class DecisionWorker:
     def _loop(self) -> None:
         while True:
             with self._cv:
-                self._cv.wait_for(lambda: self._pending is not None or self._stop)
+                self._cv.wait_for(lambda: self._pending is not None or self._ahead is not None or self._stop)
                 if self._stop:
                     return
-                inp, self._pending, seq, self._busy = self._pending, None, self._seq, True
+                if self._pending is None:  # only an offer: the request, when it comes, waits for it alone
+                    offer, self._ahead = self._ahead, None
+                    inp = None
+                else:
+                    inp, self._pending, seq, self._busy = self._pending, None, self._seq, True
+            if inp is None:
+                self.aheads += 1
+                self._after("ahead", offer)
+                continue
             try:
                 plan = self._source(inp)
             except Exception as exc:  # noqa: BLE001 — a failing source means "no plan", never a dead loop
@@ -501,6 +527,10 @@ class Bridge:
             self._last_cmd = d.command.copy()
         elif d.action is Action.NEUTRAL:
             self._send_neutral()
+        if self._until_decision == 0 and note is not None and note.context is not None:
+            # the next tick decides: its history's last row is this tick's state with the command
+            # the next state reports as sent (VehicleState.last_command), known now
+            self.worker.ahead(note.context, self._last_cmd.copy())
         self._report()
         if self.failsafe.heartbeat_due():
             self.link.send_heartbeat()

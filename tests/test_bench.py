@@ -74,22 +74,27 @@ def test_bench_json_has_every_workload_with_finite_percentiles(bench):
     assert "alone" not in doc["workloads"]["imagine_b32"]
 
 
-def test_bench_decisions_take_their_tokens_from_the_prepared_prefix(bench):
-    """Each decision computes its token, and all but the first of a workload (its predictor last
-    prepared another history) do it from the prefix prepared after the decision before (the quick
-    run's calls do not reach the cycle's wrap). The alone run goes on where its workload's cycle
-    left off, so its first token may come from the rows prepared too."""
+def test_bench_decisions_take_their_tokens_from_the_prepared_prefix_the_tick_before(bench):
+    """The first decision of a workload computes its token whole (its predictor last prepared
+    another history); after each decision the next one's token is computed from the prefix
+    prepared after it, the tick before the next decision (Cycle.between, as the bridge does), and
+    every later decision finds it there (the quick run's calls do not reach the cycle's wrap): one
+    token per call, the last one's for a decision not made. The alone run goes on where its
+    workload's cycle left off."""
     from benchmarks.latency import N_HISTORIES
 
     doc, stdout = bench
     assert doc["history_prefix"] is True and doc["history_prefix_note"] == "" and "history prefix True" in stdout
+    assert doc["token_ahead"] is True and "token ahead True" in stdout
     calls = doc["runs"] + doc["warmup"]
     assert calls < N_HISTORIES
     for name in DECISIONS:
-        assert doc["workloads"][name]["token_runs"] == {"whole": 1, "rest": calls - 1}
+        assert doc["workloads"][name]["token_runs"] == {"whole": 1, "rest": calls, "ahead": calls - 1}
+        # the alone run's first decision finds the token the last between left, unless the imagine
+        # workloads ran on its predictor since (the cruise's): then it computes it, from the prefix
         alone = doc["workloads"][name]["alone"]["token_runs"]
-        assert alone["whole"] + alone["rest"] == calls and alone["whole"] <= 1
-    assert "tokens computed" in stdout
+        assert alone["whole"] == 0 and alone["ahead"] in (calls - 1, calls) and alone["rest"] == 2 * calls - alone["ahead"]
+    assert "tokens computed" in stdout and "computed the tick before the decision" in stdout
 
 
 def test_bench_json_records_peak_flops_machine_providers_and_threads(bench):
@@ -109,7 +114,7 @@ def test_bench_json_records_peak_flops_machine_providers_and_threads(bench):
     assert doc["torch_eager"]["available"] and max(doc["torch_eager"]["parity_max_abs"].values()) < 1e-3
     assert isinstance(doc["guard"]["ok"], bool)
     # imagine's calls share one history: its token is computed before them, so their FLOPs are the rows'
-    assert doc["token_split"] and doc["workloads"]["imagine_b128"]["token_runs"] == {"whole": 0, "rest": 0}
+    assert doc["token_split"] and doc["workloads"]["imagine_b128"]["token_runs"] == {"whole": 0, "rest": 0, "ahead": 0}
     assert b128["gflop"] == pytest.approx(doc["imagine_flops"]["128"]["per_candidate"] / 1e9)
     import os
 
@@ -164,7 +169,7 @@ def test_decision_workloads_see_a_new_history_every_call_k_steps_on_from_the_las
     (only the depth channel changes), so each computes its token, from the prepared prefix where
     the predictor has one."""
     from aquawam_edge.layout import FULL, HISTORY, K
-    from benchmarks.latency import N_HISTORIES, cycling, rolling_histories, scene
+    from benchmarks.latency import N_HISTORIES, Cycle, rolling_histories, scene
 
     obs = scene(False)
     cycle = rolling_histories(obs)
@@ -182,16 +187,30 @@ def test_decision_workloads_see_a_new_history_every_call_k_steps_on_from_the_las
 
     class Seen:
         def __init__(self):
-            self.histories = []
+            self.histories, self.between = [], []
 
         def decide(self, o):
             self.histories.append(o.history.tobytes())
 
+        def prepare(self):
+            self.between.append("prepare")
+
+        def prepare_next(self, history):
+            self.between.append(history.tobytes())
+
     planner = Seen()
-    f = cycling(planner, cycle)
+    f = Cycle(planner, cycle)
     for _ in range(2 * N_HISTORIES):
         f()
+        f.between()
     assert all(a != b for a, b in zip(planner.histories, planner.histories[1:]))
+    # after each decision: the prepare, then the next decision's token on its history
+    assert planner.between[0::2] == ["prepare"] * 2 * N_HISTORIES
+    assert planner.between[1::2] == planner.histories[1:] + planner.histories[:1]
+    off = Seen()
+    g = Cycle(off, cycle, ahead=False)
+    g(), g.between()
+    assert off.between == ["prepare"]
 
 
 def test_measure_runs_the_after_hook_untimed_after_each_call():

@@ -183,3 +183,87 @@ def test_a_failing_dropped_is_counted_and_the_worker_goes_on():
         assert w.wait(w.request("b"), 2.0) == (True, "plan b")
     finally:
         w.close()
+
+
+class _Ahead(_Source):
+    """A source with ahead(context, command) (the tick before a decision); ``ahead_s`` per call."""
+
+    def __init__(self, ahead_s: float = 0.0) -> None:
+        super().__init__()
+        self.ahead_s, self.aheads, self.order = ahead_s, [], []
+        self.ahead_started = threading.Event()
+
+    def __call__(self, inp):
+        self.order.append(f"plan {inp}")
+        return super().__call__(inp)
+
+    def ahead(self, context, command) -> None:
+        self.ahead_started.set()
+        self.order.append(f"ahead {context}")
+        time.sleep(self.ahead_s)
+        self.aheads.append((context, command, threading.current_thread().name))
+
+
+def _until(cond, timeout_s: float = 2.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not cond() and time.monotonic() < deadline:
+        time.sleep(0.001)
+    return cond()
+
+
+def test_an_offer_ahead_runs_on_the_worker_with_its_context_and_command():
+    src = _Ahead()
+    w = DecisionWorker(src)
+    try:
+        assert w.ahead("tick 4", "sent")
+        assert _until(lambda: len(src.aheads) == 1)
+        assert src.aheads == [("tick 4", "sent", "decision-source")] and w.aheads == 1
+        assert w.wait(w.request("a"), 2.0) == (True, "plan a")
+    finally:
+        w.close()
+
+
+def test_a_request_is_taken_before_an_offer_and_a_newer_offer_replaces_an_older_one():
+    """While a decision runs, two offers come: the later one is made (once), after the decision;
+    a request that comes during an ahead() waits for that call only."""
+    class Slow(_Ahead):
+        def __call__(self, inp):
+            time.sleep(0.2)
+            return super().__call__(inp)
+
+    src = Slow(ahead_s=0.2)
+    w = DecisionWorker(src)
+    try:
+        seq = w.request("a")
+        time.sleep(0.05)  # the decision is running
+        w.ahead("old", 1)
+        w.ahead("new", 2)
+        assert w.wait(seq, 2.0) == (True, "plan a")
+        assert src.ahead_started.wait(2.0)
+        t0 = time.perf_counter()
+        assert w.wait(w.request("b"), 2.0) == (True, "plan b")  # taken when that ahead() returns
+        assert time.perf_counter() - t0 < 1.0
+        assert [a[:2] for a in src.aheads] == [("new", 2)] and src.order == ["plan a", "ahead new", "plan b"]
+    finally:
+        w.close()
+
+
+def test_an_offer_to_a_source_without_ahead_is_refused_and_a_failing_one_is_counted():
+    w = DecisionWorker(_Source())
+    try:
+        assert not w.ahead("ctx", 0) and w.aheads == 0
+    finally:
+        w.close()
+
+    class Failing(_Ahead):
+        def ahead(self, context, command) -> None:
+            raise ValueError("bad rows")
+
+    w = DecisionWorker(Failing())
+    try:
+        assert w.ahead("ctx", 0)
+        assert _until(lambda: w.idle_errors == 1)
+        assert w.last_error == "ahead: ValueError: bad rows"
+        assert w.wait(w.request("a"), 2.0) == (True, "plan a")
+    finally:
+        w.close()

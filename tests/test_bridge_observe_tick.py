@@ -66,3 +66,41 @@ def test_a_failing_hook_is_counted_and_the_ticks_go_on():
         assert [ctx for _, ctx in source.decided] == [None, 5]  # the failed tick decided without context
     finally:
         sitl.close(), bridge.close()
+
+
+class Ahead(Hooked):
+    """Hooked, with ahead(context, command): the tick before each scheduled decision."""
+
+    def __init__(self, replan_at=()) -> None:
+        super().__init__(replan_at)
+        self.aheads: list[tuple[int, np.ndarray]] = []
+        self.last_commands: list[np.ndarray] = []  # VehicleState.last_command at each tick
+
+    def observe_tick(self, state) -> TickNote:
+        self.last_commands.append(np.array(state.last_command))
+        return super().observe_tick(state)
+
+    def ahead(self, context, command) -> None:
+        self.aheads.append((context, command))
+
+
+def test_ahead_comes_the_tick_before_each_scheduled_decision_with_the_command_the_next_tick_reports():
+    """The next decision's last history row pairs this tick's state with the command sent at it:
+    the bridge offers it to the source's ahead() then, with the command that the next tick's state
+    reports as sent; not before a decision asked at once (a replan), which no tick foresaw."""
+    import time
+
+    source = Ahead(replan_at=(7,))
+    sitl, bridge = _run(source, 2.0)
+    try:
+        deadline = time.monotonic() + 2.0
+        while len(source.aheads) < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert [t for t, _ in source.decided] == [0, 5, 7, 12, 17]
+        assert [ctx for ctx, _ in source.aheads] == [4, 11, 16] and bridge.worker.aheads == 3
+        for tick, command in source.aheads:
+            np.testing.assert_array_equal(command, source.last_commands[tick + 1])
+            np.testing.assert_array_equal(command, bridge.log[tick].command)
+        assert np.any(source.aheads[1][1][THRUSTERS] != neutral_command()[THRUSTERS])  # a plan's surge
+    finally:
+        sitl.close(), bridge.close()

@@ -64,5 +64,6 @@ def test_decision_profile_runs_on_a_bundle_and_writes_its_table(tmp_path):
         r = doc[name]
         assert r["runs"] == 6 and r["decision_p50_ms"] > 0 and name in res.stdout
         assert r["pieces"]["rollout"]["calls_per_decision"] == rollouts
-        assert r["pieces"]["token"]["calls_per_decision"] <= 1  # at most one per history, none when it repeats
-    assert doc["shards"] >= 1 and doc["token_runs"]["rest"] > 0
+        assert "token" not in r["pieces"]  # each timed decision's token was computed the tick before it
+    assert doc["shards"] >= 1 and doc["token_ahead"] is True
+    assert doc["token_runs"]["rest"] > 0 and doc["token_runs"]["ahead"] == 2 * (6 + 1 - 1)  # all but each first

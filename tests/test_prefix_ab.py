@@ -29,3 +29,21 @@ def test_prefix_ab_times_both_planners_on_the_same_decisions(tmp_path):
         assert name in res.stdout
     with_, without = doc["token_runs"]["true"], doc["token_runs"]["false"]
     assert without["rest"] == 0 and with_["rest"] >= 2 * 7 - 2  # all but each workload's first decision
+    assert doc["lever"] == "prefix"
+
+
+def test_prefix_ab_times_the_token_computed_the_tick_before_against_in_the_decision(tmp_path):
+    pytest.importorskip("torch")
+    from fakes.tiny_bundle import write_tiny_bundle
+
+    bundle = write_tiny_bundle(tmp_path / "tiny")
+    out = tmp_path / "ab.json"
+    res = subprocess.run([sys.executable, "-m", "benchmarks.prefix_ab", "--bundle", str(bundle), "--runs", "6",
+                          "--warmup", "1", "--lever", "ahead", "--json", str(out)], cwd=ROOT, capture_output=True,
+                         text=True, timeout=300)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-3000:]
+    doc = json.loads(out.read_text())
+    assert doc["lever"] == "ahead" and "ahead: tokens" in res.stdout
+    with_, without = doc["token_runs"]["true"], doc["token_runs"]["false"]
+    assert with_["ahead"] == 2 * (7 - 1) and without["ahead"] == 0  # all but each workload's first decision
+    assert without["rest"] >= 2 * 7 - 2  # both prepare the rows ahead

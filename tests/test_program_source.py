@@ -12,6 +12,7 @@ import subprocess
 import sys
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -296,3 +297,46 @@ def test_blind_the_program_moves_on_the_dead_reckoned_pose_not_the_autopilots():
     # blind: from the fix at the origin, 0.05 m north per 0.1 s, never the autopilot's 3-9 m east
     np.testing.assert_allclose(seen[1] - seen[2], (0.05, 0.0, 0.0), atol=1e-6)
     np.testing.assert_allclose(seen[0] - np.array(with_dvl.context[0].displacement_ned_m), (0.0, 0.0, 0.0), atol=1e-6)
+
+
+def test_over_the_wire_each_scheduled_decision_finds_its_token_computed_the_tick_before(tmp_path):
+    """The bridge offers the tick before each scheduled decision to the source's ahead(): the next
+    history from that tick's context and the command just sent (feed.next_history), its token
+    computed there (Planner.prepare_next). Every decision after the first finds it: the feed's next
+    history is the one foreseen, bit for bit."""
+    pytest.importorskip("torch")
+    from aquawam_edge.bundle import load_bundle
+    from aquawam_edge.imagination import networks_from_bundle
+    from aquawam_edge.sessions import SessionConfig
+    from tests.fakes.tiny_bundle import write_tiny_bundle
+
+    # as build_program_source builds it, on sessions of their own (no process-wide thread pool: this
+    # process's other tests make theirs)
+    config = SessionConfig(providers=("CPUExecutionProvider",), warmup_runs=1, global_thread_pool=False,
+                           intra_op_threads=1)
+    planner = networks_from_bundle(load_bundle(write_tiny_bundle(tmp_path / "tiny")), config).planner()
+    src = ProgramSource(planner, TaskProgram(trial_spec(TASK, 0).subgoals,
+                                             gripper_offset_body_m=planner.config.gripper_in_body_m))
+    with make_sitl(task=TASK, episode=None) as sitl:
+        bridge = inline(make_bridge(sitl, src, telemetry_rates_hz=BridgeConfig().telemetry_rates_hz + ARM_TELEMETRY_RATES_HZ))
+        try:
+            ls = Lockstep(sitl, bridge)
+            ls.call(lambda: bridge.prepare(arm=True, mode="MANUAL"))
+            before = dict(src.token_runs())
+            ls.run(3.0)
+            # the first tick with a pose asks at once (a new goal), then every 5 ticks
+            assert ls.sync_misses == 0 and bridge.replans == 1 and len(src.timings) == 6
+            assert src.modes == {"cruise": 6} and bridge.worker.aheads == 5 and bridge.worker.idle_errors == 0
+            runs = src.token_runs()
+            assert runs["ahead"] - before["ahead"] == 5 and src.aheads_used == 5
+            assert src.latency_ms()["aheads"] == 5 and len(src.ahead_ms) == 5
+        finally:
+            bridge.close()
+
+
+def test_ahead_has_nothing_to_do_once_the_program_is_done():
+    src = _source()
+    done = SimpleNamespace(done=True)
+    assert src._rows((done, None, None)) is None
+    src.ahead((done, None, None), layout.neutral_command())
+    assert src.aheads_used == 0 and src.ahead_ms == []

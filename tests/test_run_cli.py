@@ -82,6 +82,23 @@ def test_the_waypoint_runtime_reads_the_history_the_networks_were_trained_on():
     assert np.isnan(obs.history[:, layout.FULL.object_pos]).all()
 
 
+def test_the_next_history_foreseen_a_tick_early_is_the_one_the_next_tick_brings():
+    """feed.next_history(history, s_t, a_t) is the history the feed holds after observing s_{t+1}
+    with a_t applied: what the bridge's tick before a decision computes the decision's token on."""
+    from aquawam_edge.feed import ProgramFeed, next_history
+
+    feed = ProgramFeed(Planner(ToyPredictor(19), ToyPredictor(35), play_library(16)), has_object=False)
+    for t in range(20):
+        st = _tick_state(t)
+        feed.observe(pad_to_full(st.vehicle_vector()[None])[0], applied_command=st.last_command)
+    foreseen = next_history(feed.history, feed.state, _tick_state(20).last_command)
+    kept = feed.history.copy()
+    st = _tick_state(20)
+    feed.observe(pad_to_full(st.vehicle_vector()[None])[0], applied_command=st.last_command)
+    np.testing.assert_array_equal(foreseen, feed.history)
+    np.testing.assert_array_equal(foreseen[:-1], kept[1:])
+
+
 def testpad_to_full_pad_the_arm_at_ready_and_the_object_unseen():
     rows = np.arange(5 * 32, dtype=np.float32).reshape(5, 32)
     out = pad_to_full(rows)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from aquawam_edge.graph_split import split_at_history
-from aquawam_edge.layout import FULL, VEHICLE, H
+from aquawam_edge.layout import FULL, VEHICLE, H, K
 from aquawam_edge.sessions import SessionConfig
 
 CPU_ONLY = SessionConfig(providers=("CPUExecutionProvider",), warmup_runs=1, global_thread_pool=False,
@@ -217,7 +217,7 @@ def test_a_token_from_a_prepared_prefix_gives_the_whole_graphs_states(bundle_dir
         assert a.prepare_history(rows[n:16])  # the 16 − n rows the next history, n steps on, shares
         runs = dict(a.token_runs)
         got = a.imagine(state, rows[n:], acts).copy()
-        assert a.token_runs == {"whole": runs["whole"], "rest": runs["rest"] + 1}
+        assert a.token_runs == {**runs, "rest": runs["rest"] + 1}
         np.testing.assert_array_equal(got, b.imagine(state, rows[n:], acts))
 
 
@@ -232,7 +232,7 @@ def test_a_history_that_begins_otherwise_computes_its_token_whole(bundle_dir):
     other[2, 0] += 1e-3  # one number of the rows prepared differs
     runs = dict(a.token_runs)
     np.testing.assert_array_equal(a.imagine(state, other, acts), b.imagine(state, other, acts))
-    assert a.token_runs == {"whole": runs["whole"] + 1, "rest": runs["rest"]}
+    assert a.token_runs == {**runs, "whole": runs["whole"] + 1}
     with pytest.raises(ValueError, match="rows"):
         a.prepare_history(hist)  # all 16 rows: nothing is left for the decision to run
     with pytest.raises(ValueError, match="rows"):
@@ -271,8 +271,72 @@ def test_decisions_k_steps_apart_take_their_tokens_from_the_prepared_prefix(bund
             assert da.mode == db.mode == mode
             np.testing.assert_array_equal(da.plan, db.plan)
             np.testing.assert_array_equal(da.future, db.future)
-        assert pred.token_runs == {"whole": before["whole"] + 1, "rest": before["rest"] + len(observations) - 1}
+        assert pred.token_runs == {"whole": before["whole"] + 1, "rest": before["rest"] + len(observations) - 1,
+                                   "ahead": 0}
         assert (whole.full if visible else whole.vehicle).token_runs["rest"] == 0
+
+
+def test_a_token_computed_ahead_is_the_one_a_decision_on_that_history_uses(bundle_dir):
+    """prepare_token computes a coming history's token (from the prepared prefix): an imagine() on
+    that history uses it, counted once as ahead, and gives the whole graph's states bit for bit; an
+    imagine() on another history computes its own."""
+    nets, whole = _nets(bundle_dir), _nets(bundle_dir, token_split=False)
+    for a, b in ((nets.vehicle, whole.vehicle), (nets.full, whole.full)):
+        s = a.state_dim
+        rng = np.random.default_rng(7)
+        rows = (0.3 * rng.standard_normal((16 + K, s + 13))).astype(np.float32)
+        state, acts = rows[-1, :s].copy(), rng.uniform(-1, 1, (12, H, 13)).astype(np.float32)
+        a.imagine(state, rows[:16], acts)  # the decision before
+        assert a.prepare_history(rows[K:16])
+        runs = dict(a.token_runs)
+        assert a.prepare_token(rows[K:])
+        assert a.token_runs == {**runs, "rest": runs["rest"] + 1}
+        got = a.imagine(state, rows[K:], acts).copy()
+        a.imagine(state, rows[K:], acts)  # a second round on it: the same token, not ahead again
+        assert a.token_runs == {**runs, "rest": runs["rest"] + 1, "ahead": runs["ahead"] + 1}
+        np.testing.assert_array_equal(got, b.imagine(state, rows[K:], acts))
+
+        other = rows[K:].copy()
+        other[-1, 0] += 1e-3  # the last row not as foreseen (another command applied)
+        assert a.prepare_token(rows[K:]) and a.token_runs["rest"] == runs["rest"] + 1  # already there
+        np.testing.assert_array_equal(a.imagine(state, other, acts), b.imagine(state, other, acts))
+        assert a.token_runs == {**runs, "rest": runs["rest"] + 2, "ahead": runs["ahead"] + 1}
+        assert not b.prepare_token(rows[K:])  # no token split: nothing to compute ahead
+        with pytest.raises(ValueError, match="history"):
+            a.prepare_token(rows[K + 1:])
+
+
+def test_decisions_whose_token_came_the_tick_before_decide_as_without(bundle_dir):
+    """Planner.prepare_next with the next observation's history (the bridge's tick before it):
+    every later decision finds its token computed, and decides as a planner that computes every
+    token whole. Rows the decision would fill from its state (non-finite) are left to it; the
+    vehicle predictor does not read the object's columns."""
+    from benchmarks.latency import rolling_histories, scene
+
+    for visible, mode in ((False, "cruise"), (True, "pulse")):
+        observations = rolling_histories(scene(visible), n=4)
+        nets, whole = _nets(bundle_dir, max_batch=128), _nets(bundle_dir, max_batch=128, token_split=False)
+        a, b = nets.planner(), whole.planner()
+        pred = nets.full if visible else nets.vehicle
+        assert not a.prepare_next(observations[0].history)  # no decision yet: which predictor is not known
+        before = dict(pred.token_runs)
+        for obs, nxt in zip(observations, observations[1:] + [None]):
+            da, db = a.decide(obs), b.decide(obs)
+            assert da.mode == db.mode == mode
+            np.testing.assert_array_equal(da.plan, db.plan)
+            np.testing.assert_array_equal(da.future, db.future)
+            a.prepare(), b.prepare()
+            if nxt is not None:
+                assert a.prepare_next(nxt.history)
+        n = len(observations) - 1
+        assert pred.token_runs == {"whole": before["whole"] + 1, "rest": before["rest"] + n, "ahead": n}
+        unseen = observations[0].history.copy()
+        unseen[:, FULL.object_pos] = np.nan
+        assert a.prepare_next(unseen) is (not visible)
+        lost = observations[0].history.copy()
+        lost[3, FULL.velocity.start] = np.nan  # a row without the DVL: the decision fills it
+        assert not a.prepare_next(lost)
+        assert not a.prepare_next(lost[:, :20])
 
 
 def test_a_token_part_whose_gru_cut_does_not_run_loads_without_it(bundle_dir):

@@ -14,6 +14,7 @@ class InlineWorker:
     def __init__(self, source) -> None:
         self._source, self._inp, self._seq = source, None, 0
         self.errors, self.idle_errors, self.last_error = 0, 0, ""
+        self.aheads = 0
 
     def request(self, inp) -> int:
         self._seq += 1
@@ -35,6 +36,19 @@ class InlineWorker:
                 self.idle_errors += 1
                 self.last_error = f"idle: {type(exc).__name__}: {exc}"
         return True, plan
+
+    def ahead(self, context, command) -> bool:
+        """As DecisionWorker.ahead, run at once (lock-step: the next tick waits for it)."""
+        hook = getattr(self._source, "ahead", None)
+        if hook is None:
+            return False
+        self.aheads += 1
+        try:
+            hook(context, command)
+        except Exception as exc:  # noqa: BLE001
+            self.idle_errors += 1
+            self.last_error = f"ahead: {type(exc).__name__}: {exc}"
+        return True
 
     def pending(self) -> bool:
         """No request ever waits here: each is answered within its own wait()."""
