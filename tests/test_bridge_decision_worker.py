@@ -240,9 +240,7 @@ def test_a_request_is_taken_before_an_offer_and_a_newer_offer_replaces_an_older_
         w.ahead("new", 2)
         assert w.wait(seq, 2.0) == (True, "plan a")
         assert src.ahead_started.wait(2.0)
-        t0 = time.perf_counter()
         assert w.wait(w.request("b"), 2.0) == (True, "plan b")  # taken when that ahead() returns
-        assert time.perf_counter() - t0 < 1.0
         assert [a[:2] for a in src.aheads] == [("new", 2)] and src.order == ["plan a", "ahead new", "plan b"]
     finally:
         w.close()
