@@ -99,6 +99,29 @@ def test_the_next_history_foreseen_a_tick_early_is_the_one_the_next_tick_brings(
     np.testing.assert_array_equal(foreseen[:-1], kept[1:])
 
 
+def test_the_waypoint_runtimes_tick_before_a_decision_hands_the_planner_the_next_history():
+    """RuntimeSource.ahead (the bridge's DecisionWorker.ahead): the planner's prepare_next gets the
+    history the next tick's observation brings, from this tick's context and the command sent."""
+    from aquawam_edge.feed import next_history
+
+    got = []
+
+    class _Planner(SimpleNamespace):
+        def prepare_next(self, history):
+            got.append(history.copy())
+            return True
+
+    source = RuntimeSource(_Planner(), WaypointGoal([(50.0, 0.0, 5.0)]))
+    for t in range(20):
+        note = source.observe_tick(_tick_state(t))
+    sent = _tick_state(20).last_command
+    source.ahead(note.context, sent)
+    after = source.observe_tick(_tick_state(20)).context[1]
+    np.testing.assert_array_equal(got[0], after)
+    np.testing.assert_array_equal(got[0], next_history(note.context[1], note.context[0], sent))
+    assert source.aheads_used == 1 and len(source.ahead_ms) == 1 and source.latency_ms()["aheads"] == 1
+
+
 def testpad_to_full_pad_the_arm_at_ready_and_the_object_unseen():
     rows = np.arange(5 * 32, dtype=np.float32).reshape(5, 32)
     out = pad_to_full(rows)
