@@ -41,11 +41,13 @@ def release(commands: np.ndarray, step: Any) -> np.ndarray:
     return commands
 
 
-def next_history(history: np.ndarray, state: np.ndarray, command: np.ndarray) -> np.ndarray:
+def next_history(history: np.ndarray, state: np.ndarray, command: np.ndarray,
+                 out: np.ndarray | None = None) -> np.ndarray:
     """The history (16, 48) an observation one tick on will bring if ``command`` (13,) is applied
-    after ``state`` (35,): ``history``'s rows moved up by one, the last (state, command), as
-    :meth:`ProgramFeed.observe` pushes it then. A new array."""
-    out = np.empty_like(history)
+    after ``state`` (35,): ``history``'s rows moved up by one, the last (state, command). Into
+    ``out`` (``history`` itself: in place, as :meth:`ProgramFeed.observe` pushes its row), else a
+    new array."""
+    out = np.empty_like(history) if out is None else out
     out[:-1] = history[1:]
     out[-1, : FULL.dim] = state
     out[-1, FULL.dim:] = command
@@ -78,9 +80,7 @@ class ProgramFeed:
         the loop knows it was applied (default: the last command :meth:`finish` returned)."""
         a = self.last_command if applied_command is None else applied_command
         if self.filled:
-            self.history[:-1] = self.history[1:]
-            self.history[-1, : FULL.dim] = self.state
-            self.history[-1, FULL.dim:] = a
+            next_history(self.history, self.state, a, out=self.history)
         else:  # before any history, repeat the present state at rest
             self.history[:, : FULL.dim] = state
             self.history[:, FULL.dim:] = a

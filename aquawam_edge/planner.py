@@ -29,6 +29,13 @@ from .validation import InputBounds, InputCheck, OutputCheck, load_observation
 S_FULL, S_VEH = FULL.dim, VEHICLE.dim
 
 
+def _vehicle_rows(full_rows: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """The vehicle predictor's rows (n, 19 + 13) of full rows (n, 35 + 13), written into ``out``."""
+    out[:, :S_VEH] = full_rows[:, :S_VEH]
+    out[:, S_VEH:] = full_rows[:, S_FULL:]
+    return out
+
+
 class Predictor(Protocol):
     """imagine (Eq. 2 chained four times): state (S,), history (16, S+13), actions (B, H, 13) → (B, H, S)."""
 
@@ -396,8 +403,7 @@ class Planner:
         if ahead is None or h.shape != self._history.shape:
             return False
         if net.state_dim == S_VEH:
-            rows = self._next_veh
-            rows[:, :S_VEH], rows[:, S_VEH:] = h[:, :S_VEH], h[:, S_FULL:]
+            rows = _vehicle_rows(h, self._next_veh)
         else:
             rows = self._next_full
             rows[:] = h
@@ -696,10 +702,7 @@ class Planner:
 
     # -- helpers ------------------------------------------------------------------------------
     def _hist_veh_from_full(self) -> np.ndarray:
-        h = self._hist_veh
-        h[:, :S_VEH] = self._history[:, :S_VEH]
-        h[:, S_VEH:] = self._history[:, S_FULL:]
-        return h
+        return _vehicle_rows(self._history, self._hist_veh)
 
     def _reject(self, event: str, reason: str, t0: float, started: float, t_est: float, blind: bool) -> Decision:
         self.events[event] += 1
