@@ -114,18 +114,19 @@ class Profiler:
 
 def profile_workload(prof: Profiler, observations: list, mode: str, runs: int, warmup: int, gap_s: float,
                      ahead: bool = True) -> dict:
+    from benchmarks.latency import Cycle
+
+    cycle = Cycle(prof.planner, observations, ahead)
     totals = np.empty(runs)
     spent: dict[str, np.ndarray] = {}
     calls: dict[str, int] = {}
     for i in range(warmup + runs):
         if gap_s:
             time.sleep(gap_s)
-        d, total, s, c = prof.decide(observations[i % len(observations)])
+        d, total, s, c = prof.decide(cycle.next_observation())
         if d.mode != mode:
             raise SystemExit(f"the benchmark scene meant a {mode} decision, got {d.mode}: {d.reason}")
-        prof.planner.prepare()
-        if ahead:  # the tick before the next decision (benchmarks.latency.Cycle.between)
-            prof.planner.prepare_next(observations[(i + 1) % len(observations)].history)
+        cycle.between()  # prepare(), and the tick before the next decision, as in `aquawam bench`
         if i < warmup:
             continue
         j = i - warmup

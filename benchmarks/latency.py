@@ -191,10 +191,14 @@ class Cycle:
         self.planner, self.observations, self.ahead = planner, observations, ahead
         self.i = 0
 
-    def __call__(self):
+    def next_observation(self):
+        """The cycle's next observation (what the next call decides on)."""
         obs = self.observations[self.i]
         self.i = (self.i + 1) % len(self.observations)
-        return self.planner.decide(obs)
+        return obs
+
+    def __call__(self):
+        return self.planner.decide(self.next_observation())
 
     def between(self) -> None:
         self.planner.prepare()

@@ -41,7 +41,7 @@ def measure(bundle_path: Path, runs: int, warmup: int, lever: str = "prefix") ->
     from aquawam_edge.bundle import load_bundle
     from aquawam_edge.imagination import networks_from_bundle
     from aquawam_edge.sessions import SessionConfig
-    from benchmarks.latency import rolling_histories, scene, token_runs
+    from benchmarks.latency import Cycle, rolling_histories, scene, token_runs
 
     bundle = load_bundle(bundle_path)
     config = SessionConfig(intra_op_threads=1, inter_op_threads=1)
@@ -55,17 +55,17 @@ def measure(bundle_path: Path, runs: int, warmup: int, lever: str = "prefix") ->
     out = {}
     for name, visible in (("cruise_decision", False), ("pulse_decision", True)):
         observations = rolling_histories(scene(visible))
+        # one cycle per planner, in step: each call decides on the same observation in both; between
+        # calls each prepares, and with the lever ahead the first also computes the next token
+        cycles = {on: Cycle(planners[on], observations, ahead=ahead and on) for on in planners}
         ms = {True: np.empty(runs), False: np.empty(runs)}
         for i in range(warmup + runs):
-            obs = observations[i % len(observations)]
             decided = {}
             for on in ((True, False) if i % 2 == 0 else (False, True)):
                 t0 = time.perf_counter()
-                decided[on] = planners[on].decide(obs)
+                decided[on] = cycles[on]()
                 took = (time.perf_counter() - t0) * 1e3
-                planners[on].prepare()
-                if ahead and on:  # the tick before the next decision
-                    planners[on].prepare_next(observations[(i + 1) % len(observations)].history)
+                cycles[on].between()
                 if i >= warmup:
                     ms[on][i - warmup] = took
             a, b = decided[True], decided[False]
