@@ -47,6 +47,11 @@ def fraction(text: str) -> float:
     return _float(text, lambda x: 0.0 < x < 1.0, "a fraction strictly between 0 and 1")
 
 
+def share(text: str) -> float:
+    """A number in [0, 1): a share of a minibatch, 0 for none."""
+    return _float(text, lambda x: 0.0 <= x < 1.0, "a share in [0, 1)")
+
+
 def seconds(text: str) -> float:
     """A positive duration in s; ``inf`` allowed (fly until done)."""
     return _float(text, lambda x: x > 0, "a positive number of seconds (inf: no limit)")

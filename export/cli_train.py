@@ -10,8 +10,8 @@ import torch
 
 from aquawam_edge import layout as L
 from aquawam_edge.atomic import atomic_write_text, json_finite
-from aquawam_edge.cli_args import (count, fraction, nonnegative_float, positive_float, positive_int, unmakeable_folder,
-                                   unwritable_file)
+from aquawam_edge.cli_args import (count, fraction, nonnegative_float, positive_float, positive_int, share,
+                                   unmakeable_folder, unwritable_file)
 from aquawam_edge.errors import AquawamError
 from export.dataset import EpisodeSet
 from export.models import ESTIMATOR_TARGETS
@@ -65,6 +65,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--estimator-thrusters", choices=ESTIMATOR_THRUSTERS, default=d.estimator_thrusters,
                         help="the episodes the estimator trains on: all (the shipped recipe's) or nominal (only "
                              "those whose thrusters all ran at full efficiency; needs the recorded efficiencies)")
+    parser.add_argument("--grasp-share", type=share, default=d.grasp_share,
+                        help="the share of the predictors' minibatches drawn from grasp-scale windows (every "
+                             "thruster within ±0.4 over the horizon; 0 = every window equally often)")
+    parser.add_argument("--full-velocity-weight", type=positive_float, default=d.full_velocity_weight,
+                        metavar="WEIGHT",
+                        help="the weight of the velocity channels in the 35-dim predictor's loss (3 of its 27 "
+                             "learned channels; 3 gives them their share at 19 dims; 1 = every channel alike)")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -76,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
                           width=args.width, token_dim=args.token_dim, estimator_steps=args.estimator_steps,
                           outcome_steps=args.outcome_steps, teach_token=args.teach_token,
                           estimator_target=args.estimator_target, estimator_thrusters=args.estimator_thrusters,
+                          grasp_share=args.grasp_share, full_velocity_weight=args.full_velocity_weight,
                           progress=not args.no_progress)
     except ValueError as exc:  # TrainConfig's own checks, for callers that build args by hand
         raise SystemExit(f"aquawam train: {exc}") from None

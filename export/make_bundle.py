@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 from aquawam_edge.cli import main as aquawam
-from aquawam_edge.cli_args import nonnegative_float
+from aquawam_edge.cli_args import nonnegative_float, positive_float, share
 from export.dataset import read_settings
 from export.train import ESTIMATOR_THRUSTERS
 
@@ -153,6 +153,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--estimator-thrusters", choices=ESTIMATOR_THRUSTERS, default=None,
                    help="the episodes the estimator trains on in both trainings: all (the shipped recipe) or "
                         "nominal (aquawam train --estimator-thrusters; README \"What a perfect estimator would give\")")
+    p.add_argument("--grasp-share", type=share, default=None, metavar="SHARE",
+                   help=f"the share of the predictors' minibatches drawn from grasp-scale windows in both "
+                        f"trainings (default {RECIPE.get('grasp_share', 0):g}; aquawam train --grasp-share)")
+    p.add_argument("--full-velocity-weight", type=positive_float, default=None, metavar="WEIGHT",
+                   help="the weight of the velocity channels in the 35-dim predictor's loss in both trainings "
+                        f"(default {RECIPE.get('full_velocity_weight', 1):g}; aquawam train --full-velocity-weight)")
     p.add_argument("--top-share", type=nonnegative_float, default=0.0,
                    help="the collection's share of OU regimes at full thrust along an axis (default 0)")
     a = p.parse_args(argv)
@@ -165,6 +171,14 @@ def main(argv: list[str] | None = None) -> int:
         recipe["teach_token"] = a.teach_token
     if a.estimator_thrusters is not None:
         recipe["estimator_thrusters"] = a.estimator_thrusters
+    if a.grasp_share is not None:
+        recipe["grasp_share"] = a.grasp_share
+    if not recipe.get("grasp_share", 1):
+        del recipe["grasp_share"]  # none: the argv of the recipe before the share, bit for bit
+    if a.full_velocity_weight is not None:
+        recipe["full_velocity_weight"] = a.full_velocity_weight
+    if recipe.get("full_velocity_weight") == 1.0:
+        del recipe["full_velocity_weight"]  # every channel alike: the argv as before the option
     if not recipe["teach_token"]:
         del recipe["teach_token"]  # untaught: the argv of the recipe before teaching, bit for bit
     info = make_bundle(a.out, a.data, a.work, a.workers, a.threads, a.fresh, a.blind, recipe, a.top_share)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import math
 import multiprocessing
 import pickle
 from concurrent.futures import ProcessPoolExecutor
@@ -41,7 +42,13 @@ class TrainConfig:
     export.make_bundle.RECIPE, uses 1); estimator_target: the estimator's target
     (export.models.EstimatorConfig.target; "through_water" needs the recorded current);
     estimator_thrusters: the episodes the estimator trains on, "all" (the shipped recipe's) or
-    "nominal" (only those whose eight thrusters all ran at full efficiency: ``train_estimator``)."""
+    "nominal" (only those whose eight thrusters all ran at full efficiency: ``train_estimator``);
+    grasp_share: the share of the predictor's minibatches drawn from the grasp-scale windows (every
+    thruster within ±0.4 over the horizon: the report's pulse windows, about a seventh of a
+    collection's; ``grasp_pool``); 0: every window equally often; full_velocity_weight: the weight of
+    the velocity channels' squared errors in the full-state (35-dim) predictor's loss, where they are
+    3 of 27 learned channels against 3 of 11 in the vehicle block's (3 gives them the share they
+    have there); 1: every channel alike."""
 
     steps: int = 3000
     batch_size: int = 64
@@ -63,6 +70,8 @@ class TrainConfig:
     teach_token: float = 0.0
     estimator_target: str = "over_ground"
     estimator_thrusters: str = "all"
+    grasp_share: float = 0.0
+    full_velocity_weight: float = 1.0
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -74,8 +83,16 @@ class TrainConfig:
             raise ValueError(f"estimator_steps/outcome_steps/nominal_weight/teach_token must be ≥ 0: {self}")
         if self.estimator_target not in ESTIMATOR_TARGETS:
             raise ValueError(f"estimator_target must be one of {ESTIMATOR_TARGETS}, got {self.estimator_target!r}")
+        if not (math.isfinite(self.full_velocity_weight) and self.full_velocity_weight > 0):
+            raise ValueError(f"full_velocity_weight must be a positive number, got {self.full_velocity_weight}")
+        if not 0.0 <= self.grasp_share < 1.0:
+            raise ValueError(f"grasp_share must be in [0, 1), got {self.grasp_share}")
         if self.estimator_thrusters not in ESTIMATOR_THRUSTERS:
             raise ValueError(f"estimator_thrusters must be one of {ESTIMATOR_THRUSTERS}, got {self.estimator_thrusters!r}")
+
+    def velocity_weight_for(self, state_dim: int) -> float:
+        """The weight of the velocity channels in the predictor's loss at this scale."""
+        return self.full_velocity_weight if state_dim == L.FULL.dim else 1.0
 
     def steps_for(self, what: str) -> int:
         return {"estimator": self.estimator_steps, "outcome": self.outcome_steps}.get(what, 0) or self.steps
@@ -93,13 +110,16 @@ def _learned_channels(state_dim: int) -> torch.Tensor:
 
 
 def multistep_loss(model: Predictor, w: Windows, residual: bool = True,
-                   token: torch.Tensor | None = None) -> torch.Tensor:
+                   token: torch.Tensor | None = None, velocity_weight: float = 1.0) -> torch.Tensor:
     """Mean squared error over ŝ_{t+1:t+H} = imagine(s_t, H_t, a) (Eq. 2 chained, gradients
     through every call), in units of each channel's K-step offset spread (token: encode(H_t), if
-    computed already)."""
+    computed already); the velocity channels' squared errors × ``velocity_weight``."""
     pred = model.imagine(_t(w.state), _t(w.history), _t(w.actions), residual=residual, token=token)
     err = (pred - _t(w.future)) / model.delta_std
-    return (err[..., _learned_channels(model.config.state_dim)] ** 2).mean()
+    sq = err[..., _learned_channels(model.config.state_dim)] ** 2
+    if velocity_weight != 1.0:  # the learned channels begin with the velocity (layout.StateLayout)
+        sq = torch.cat([sq[..., _VEL] * velocity_weight, sq[..., _VEL.stop :]], dim=-1)
+    return sq.mean()
 
 
 def _optimiser(module: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
@@ -162,6 +182,30 @@ class TokenTeacher(nn.Module):
         return ((self.head(token) - self.target(disturbance)) ** 2).mean()
 
 
+#: The grasp scale: every thruster command within this over a window's horizon (the report's pulse windows).
+GRASP_SCALE = 0.40
+
+
+def grasp_pool(w: Windows, share: float, peak: float = GRASP_SCALE) -> np.ndarray:
+    """Indices into ``w`` in which the grasp-scale windows (every thruster within ±``peak`` over the
+    horizon) make up ``share`` of the entries, to one entry (or all of them once, where they are more
+    already): each of them repeated, every other window once, so a uniform draw from the pool is a
+    grasp-scale window with that probability (TrainConfig.grasp_share).
+    The thrust pulses of Eq. 4 are such windows, a seventh of a collection's: drawn as often as the
+    rest, they get a seventh of the predictor's training (models/README "Where a pulse ends")."""
+    small = np.flatnonzero(np.abs(w.actions[:, :, L.THRUSTERS]).max(axis=(1, 2)) <= peak)
+    rest = len(w) - len(small)
+    if not 0.0 < share < 1.0:
+        raise ValueError(f"grasp_pool: the share must be in (0, 1), got {share}")
+    if not len(small) or not rest:
+        raise ValueError(f"grasp_pool: {len(small)} of the {len(w)} windows are at the grasp scale (|a| ≤ {peak}); "
+                         "a share needs some of both kinds")
+    copies = max(len(small), int(round(share * rest / (1.0 - share))))  # the grasp-scale entries in all
+    counts = np.full(len(small), copies // len(small))
+    counts[: copies % len(small)] += 1  # the first windows of the remainder once more: within one of the share
+    return np.sort(np.concatenate([np.flatnonzero(~np.isin(np.arange(len(w)), small)), np.repeat(small, counts)]))
+
+
 def predictor_episodes(train: EpisodeSet, state_dim: int, cfg: TrainConfig) -> EpisodeSet:
     """The training episodes the predictor learns from, and its Fossen baseline is fitted on; with
     cfg.no_play the demonstrations alone: neither play nor the runtime's own (blind) flights."""
@@ -190,16 +234,18 @@ def train_predictor(train: EpisodeSet, state_dim: int, cfg: TrainConfig,
                              f"2026-12-22); {len(missing)} have none, e.g. {missing[:3]}")
         teacher = TokenTeacher(cfg.token_dim)
     module = model if teacher is None else nn.ModuleDict({"predictor": model, "teacher": teacher})
+    pool = grasp_pool(w, cfg.grasp_share) if cfg.grasp_share else None
+    vw = cfg.velocity_weight_for(state_dim)
 
     def loss(idx, step):
-        b = w.take(idx)
+        b = w.take(idx if pool is None else pool[idx * len(pool) // len(w)])
         token = model.encode(_t(b.history)) if teacher is not None else None
         taught = cfg.teach_token * teacher.loss(token, b.disturbance) if teacher is not None else 0.0
         if step < warm:
-            return multistep_loss(model, b, residual=False) + taught
-        full = multistep_loss(model, b, token=token)
+            return multistep_loss(model, b, residual=False, velocity_weight=vw) + taught
+        full = multistep_loss(model, b, token=token, velocity_weight=vw)
         if cfg.nominal_weight:
-            full = full + cfg.nominal_weight * multistep_loss(model, b, residual=False)
+            full = full + cfg.nominal_weight * multistep_loss(model, b, residual=False, velocity_weight=vw)
         return full + taught
 
     return model, _fit(module, len(w), loss, cfg, cfg.steps, f"predictor {state_dim}", check)
@@ -493,14 +539,14 @@ def predictor_report(model: Predictor, held: Windows, train: Windows) -> dict:
     # windows that do command thrust, all of it inside the dead band (0 < |a| ≤ 0.12)
     for subset, mask in (("all", np.ones(len(held), bool)), ("small_commands", _subset(held, -1.0, 0.12)),
                          ("coasting", _subset(held, -1.0, 0.0)), ("dead_band", _subset(held, 0.0, 0.12)),
-                         ("grasp_scale", _subset(held, -1.0, 0.40))):
+                         ("grasp_scale", _subset(held, -1.0, GRASP_SCALE))):
         out[subset] = {"n": int(mask.sum())}
         out[subset].update({name: {"velocity_rmse_2s_m_s": rmse(p[mask], true[mask]),
                                    "velocity_rmse_at_2s_m_s": rmse(p[mask, -1], true[mask, -1])}
                             for name, p in preds.items()})
     best = min(out["all"][b]["velocity_rmse_2s_m_s"] for b in ("constant_velocity", "nominal_only", "fossen_linear"))
     ratio = out["all"]["predictor"]["velocity_rmse_2s_m_s"] / best if best > 0 else float("nan")
-    g = _subset(held, -1.0, 0.40)
+    g = _subset(held, -1.0, GRASP_SCALE)
     epe = end_position_error(preds["predictor"][g], true[g])
     out["ratio_to_best_baseline"] = ratio
     out["target_ratio_le_0_5_met"] = bool(ratio <= 0.5)

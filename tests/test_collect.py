@@ -371,3 +371,31 @@ def test_the_recorded_current_is_the_waters_velocity_in_the_body_frame():
     got = current_body(q, [(0.1, 0.0, 0.0)] * 3)
     np.testing.assert_allclose(got, [[0.1, 0.0, 0.0], [0.0, -0.1, 0.0], [-0.1, 0.0, 0.0]], atol=1e-7)
     assert got.dtype == np.float32 and current_body([], []).shape == (0, 3)
+
+
+def test_make_bundle_passes_a_grasp_share_and_a_velocity_weight_to_both_trainings(monkeypatch, tmp_path):
+    """`python -m export.make_bundle --grasp-share S` trains both stages with `aquawam train --grasp-share
+    S`, and `--full-velocity-weight W` with that option; `--grasp-share 0` and `--full-velocity-weight 1`
+    leave their option out of the argv (the recipe before them, as it was)."""
+    import argparse
+
+    import export.make_bundle as M
+    from export.cli_train import add_arguments
+
+    seen = []
+    monkeypatch.setattr(M, "make_bundle", lambda *a: seen.append(a[7]) or {})
+    M.main(["--grasp-share", "0.25", "--out", str(tmp_path / "b")])
+    M.main(["--grasp-share", "0", "--out", str(tmp_path / "b")])
+    assert seen[0]["grasp_share"] == 0.25 and "grasp_share" not in seen[1]
+    argv = M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[0], 1)
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert parser.parse_args(argv[1:]).grasp_share == 0.25
+    assert "--grasp-share" not in M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[1], 1)
+    with pytest.raises(SystemExit):
+        parser.parse_args([str(tmp_path), "--grasp-share", "1"])
+    M.main(["--full-velocity-weight", "3", "--out", str(tmp_path / "b")])
+    M.main(["--full-velocity-weight", "1", "--out", str(tmp_path / "b")])
+    assert seen[2]["full_velocity_weight"] == 3.0 and "full_velocity_weight" not in seen[3]
+    argv = M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[2], 1)
+    assert parser.parse_args(argv[1:]).full_velocity_weight == 3.0

@@ -416,3 +416,61 @@ def test_a_recorded_disturbance_is_read_with_the_episode(tmp_path):
     np.testing.assert_array_equal(got["a"].disturbance, np.concatenate([cur, np.tile(eff, (len(cur), 1))], 1))
     assert got["b"].disturbance is None
     assert got["a"].digest == got["b"].digest
+
+
+def _with_grasp_scale_episode(es: EpisodeSet) -> EpisodeSet:
+    """es with its first episode's thruster commands scaled into ±0.3 (the state's last-command
+    channels following them, as the convention has it), so it holds grasp-scale windows."""
+    e = es.episodes[0]
+    cmd = e.commands.copy()
+    cmd[:, : L.N_THRUSTERS] *= 0.3 / np.abs(cmd[:, : L.N_THRUSTERS]).max()
+    st = e.states.copy()
+    st[1:, THR] = cmd[:-1, : L.N_THRUSTERS]
+    return EpisodeSet([replace(e, commands=cmd, states=st), *es.episodes[1:]], es.settings)
+
+
+def test_a_grasp_share_draws_the_grasp_scale_windows_that_often():
+    """TrainConfig.grasp_share: the predictor's minibatches draw the grasp-scale windows (every thruster
+    within ±0.4 over the horizon) with that probability; seeded like the rest; 0 trains as before."""
+    es = synthetic_episodes(4, 80, 19, seed=3)
+    with pytest.raises(ValueError, match="grasp scale"):  # synthetic play commands reach beyond ±0.4 everywhere
+        T.train_predictor(es, 19, _cfg(grasp_share=0.5))
+    small = _with_grasp_scale_episode(es)
+    w = make_windows(small)
+    g = np.abs(w.actions[:, :, L.THRUSTERS]).max(axis=(1, 2)) <= T.GRASP_SCALE
+    assert 0 < g.mean() < 0.3
+    for share in (1 / 3, 0.5, 0.8):
+        pool = T.grasp_pool(w, share)
+        assert set(pool.tolist()) == set(range(len(w)))  # every window is still drawn
+        assert g[pool].mean() == pytest.approx(share, abs=0.03)
+    _, plain = T.train_predictor(small, 19, _cfg(nominal_warmup=0.0))
+    _, off = T.train_predictor(small, 19, _cfg(nominal_warmup=0.0, grasp_share=0.0))
+    _, shared = T.train_predictor(small, 19, _cfg(nominal_warmup=0.0, grasp_share=0.5))
+    _, again = T.train_predictor(small, 19, _cfg(nominal_warmup=0.0, grasp_share=0.5))
+    assert off == plain and shared == again and shared != plain
+    assert np.mean(shared[-5:]) < 0.7 * np.mean(shared[:5])
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ValueError, match="grasp_share"):
+            _cfg(grasp_share=bad)
+
+
+def test_the_full_states_velocity_weight_weighs_its_velocity_channels_alone():
+    """TrainConfig.full_velocity_weight: the 35-dim predictor's loss weighs its velocity channels' squared
+    errors so; the 19-dim predictor trains as before; the weight must be a positive number."""
+    m = _predictor(35)
+    w = make_windows(synthetic_episodes(2, 60, 35, seed=5)).take(slice(0, 8))
+    with torch.no_grad():
+        err = (m.imagine(T._t(w.state), T._t(w.history), T._t(w.actions)) - T._t(w.future)) / m.delta_std
+        sq = err[..., T._learned_channels(35)] ** 2
+        by_hand = (sq.sum() + 2.0 * sq[..., :3].sum()) / sq.numel()
+        assert float(T.multistep_loss(m, w, velocity_weight=3.0)) == pytest.approx(float(by_hand), rel=1e-6)
+        assert float(T.multistep_loss(m, w, velocity_weight=1.0)) == pytest.approx(float(sq.mean()), rel=1e-7)
+    cfg = _cfg(full_velocity_weight=3.0)
+    assert cfg.velocity_weight_for(35) == 3.0 and cfg.velocity_weight_for(19) == 1.0
+    es = synthetic_episodes(4, 80, 35, seed=3)
+    assert T.train_predictor(es, 19, cfg)[1] == T.train_predictor(es, 19, _cfg())[1]
+    weighted, plain = T.train_predictor(es, 35, cfg)[1], T.train_predictor(es, 35, _cfg())[1]
+    assert weighted != plain and np.mean(weighted[-5:]) < 0.7 * np.mean(weighted[:5])
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="full_velocity_weight"):
+            _cfg(full_velocity_weight=bad)
