@@ -20,7 +20,10 @@ body-frame current and thruster efficiencies (``OracleKinematics``; the collecti
 ``truth_current_body_m_s``), so it bounds what any disturbance token can give; E15 is told the current
 alone and E16 the efficiencies alone. The floors also say how much of v_t's own noise each predicted step carries (``start_noise``)
 and how much of it a linear filter of the history could take out (``start_noise_filter``); E23
-starts from v_t so filtered (``AnchoredAux``). ``fit`` compares 20,000 training
+starts from v_t so filtered (``AnchoredAux``). E26 and E27 turn the vehicle's own predicted velocity
+with its predicted yaw (``BodyKinematics``), taught and untaught. E28–E30 draw a half, a third and
+two thirds of every minibatch from the grasp-scale windows (``export.train.grasp_pool``, which
+``aquawam train --grasp-share`` uses). ``fit`` compares 20,000 training
 windows with 20,000 held-out ones. Defaults: data/aquawam-v1b (the shipped
 bundle's), runs/loss_study.
 Results of 2026-12-15: models/README.md.
@@ -43,7 +46,8 @@ from aquawam_edge.cli_args import positive_float, positive_int
 from export.dataset import BLIND_KIND, DISTURBANCE_DIM, EpisodeSet, NormStats, Windows, make_windows
 from export.models import Predictor, PredictorConfig, mlp
 from export.train import (FossenLinear, TokenTeacher, TrainConfig, _fit, _learned_channels, _t, constant_velocity,
-                          end_position_error, eq4_pulses, load_checkpoint, predicted_velocity, predictor_report, rmse)
+                          end_position_error, eq4_pulses, grasp_pool, load_checkpoint, predicted_velocity,
+                          predictor_report, rmse)
 
 OUT = Path("runs/loss_study")
 DATA = Path("data/aquawam-v1b")
@@ -84,8 +88,19 @@ VARIANTS["E24"] = VARIANTS["E25"] = (1.0, 0.0, 0.1)
 #: rotors lag their commands, sim.params ThrusterParams.spinup_tau_s): E24 both MLPs, E25 f_res alone
 #: (PastCommands; the value: whether they read the past commands).
 PAST_COMMANDS = {"E24": True, "E25": False}
+VARIANTS["E26"] = VARIANTS["E27"] = (1.0, 0.0, 0.1)
+#: E26: E13 (the shipped recipe: taught at weight 1) whose every call turns the vehicle's own predicted
+#: velocity with the yaw it predicts (BodyKinematics), in f_nom alone too; E27: the same untaught (E0's).
+BODY_KINEMATICS = {"E26", "E27"}
+VARIANTS["E28"] = VARIANTS["E29"] = VARIANTS["E30"] = (1.0, 0.0, 0.1)
+#: E28: E13 whose minibatches draw half their windows from the grasp-scale ones (every thruster within
+#: ±0.4 over the horizon, the report's pulse windows), a seventh of the training windows otherwise: does
+#: the pulse end-position error of issue 4 want more of the training's steps? E29: a third of them,
+#: E30 two thirds.
+GRASP_SHARE = {"E28": 0.5, "E29": 1 / 3, "E30": 2 / 3}
 AUX = {"E13": False, "E14": True, "E17": False, "E18": False, "E19": False, "E20": False, "E21": False, "E22": False,
-       "E23": False, "E24": False, "E25": False}
+       "E23": False, "E24": False, "E25": False,
+       "E26": False, "E28": False, "E29": False, "E30": False}
 #: The teaching's weight beside the prediction loss; 1 for the others of AUX (E13, E14).
 AUX_WEIGHT = {"E17": 4.0, "E18": 0.25, "E19": 16.0, "E20": 64.0, "E21": 16.0, "E22": 16.0, "E23": 16.0,
               "E24": 16.0, "E25": 16.0}
@@ -332,6 +347,45 @@ class PastCommands(AuxToken):
         return torch.cat(out, dim=1)
 
 
+class BodyKinematics(Predictor):
+    """E27 (and, taught, E26's BodyKinematicsAux): the vehicle's own velocity is fixed in the world
+    while nothing pushes it, so in the body frame it turns against the yaw (−ω × v), a product of two
+    predicted channels that the MLPs would otherwise have to learn. Here each call's velocity offset
+    is read in the frame the call starts in, and every predicted step turns the start velocity plus
+    that offset by the yaw integrated (trapezoidally, from the start's rate) from the call's own
+    predicted rates: v̂_k = R_z(ψ̂_k)ᵀ (v_0 + Δ_k). The nominal network alone (residual=False) gets the
+    same structure, so the baseline stays equally built. The DVL's mount offset is straight below the
+    centre of mass, so the yaw rate adds nothing to its reading (ω_z ẑ × r = 0)."""
+
+    def turned_chunk(self, s: torch.Tensor, chunk: torch.Tensor) -> torch.Tensor:
+        """A call's predicted states [B, K, S] with the horizontal velocity turned by the predicted yaw."""
+        rate = torch.cat([s[:, None, _YAW_RATE], chunk[..., _YAW_RATE]], dim=1)  # [B, K+1]
+        psi = torch.cumsum(0.5 * (rate[:, 1:] + rate[:, :-1]), dim=1) * L.DT_S  # [B, K]
+        c, sn = torch.cos(psi), torch.sin(psi)
+        vx, vy = chunk[..., _VEL.start], chunk[..., _VEL.start + 1]
+        turned = torch.stack([c * vx + sn * vy, -sn * vx + c * vy], dim=-1)
+        return torch.cat([chunk[..., : _VEL.start], turned, chunk[..., _VEL.start + 2 :]], dim=-1)
+
+    def imagine(self, state, history, actions, residual: bool = True, token=None):
+        B, k = actions.shape[0], self.config.k
+        d = (self.encode(history) if token is None else token).expand(B, -1)
+        s, out = state.expand(B, -1), []
+        for i in range(self.config.calls):
+            chunk = self.turned_chunk(s, self.step(s, actions[:, i * k : (i + 1) * k], d, residual))
+            out.append(chunk)
+            s = chunk[:, -1]
+        return torch.cat(out, dim=1)
+
+
+class BodyKinematicsAux(AuxToken):
+    """E26: the taught token of E13 (AuxToken at weight 1) on BodyKinematics' call."""
+
+    turned_chunk = BodyKinematics.turned_chunk
+
+    def imagine(self, state, history, actions, residual: bool = True):
+        return BodyKinematics.imagine(self, state, history, actions, residual)
+
+
 def per_window(w: Windows, fn, chunk: int = 2048) -> np.ndarray:
     """fn(history batch) → [b, …] over every window of ``w``, in chunks, without grad and without
     building the whole [N, history, columns] array at once."""
@@ -401,6 +455,8 @@ def windows(name: str, es: EpisodeSet, history: int = L.HISTORY) -> Windows:
 
 
 def variant_model(name: str, config: PredictorConfig) -> Predictor:
+    if name in BODY_KINEMATICS:
+        return BodyKinematicsAux(config) if name in AUX else BodyKinematics(config)
     if name in ANCHORED:
         return AnchoredAux(config)
     if name in PAST_COMMANDS:
@@ -428,9 +484,10 @@ def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epo
     scale = end_position_scale(w) if epos_weight else None
     ms = make_loss(vel_weight, epos_weight, scale)
     warm = int(cfg.nominal_warmup * cfg.steps)
+    pool = grasp_pool(w, GRASP_SHARE[name]) if name in GRASP_SHARE else None
 
     def loss(idx, step):
-        b = w.take(idx)
+        b = w.take(idx if pool is None else pool[idx * len(pool) // len(w)])
         aux = AUX_WEIGHT.get(name, 1.0) * model.aux_loss(_t(b.history)) if name in AUX else 0.0
         if step < warm:
             return ms(model, b, residual=False) + aux
@@ -546,6 +603,17 @@ def dvl_offset() -> np.ndarray:
     return dvl_offset_m(VehicleParams())
 
 
+def glide_time_constants() -> np.ndarray:
+    """The hull's linear-damping time constants in surge, sway and heave, s: (dry mass + that axis's
+    added mass) / its linear damping (sim.params HullParams; about 1.9, 2.7 and 2.2 s). A velocity
+    perturbation of a slow hull decays so; the quadratic damping, small at grasp speeds, is left out."""
+    from sim.params import VehicleParams
+
+    p = VehicleParams()
+    mass = p.dry_mass_kg + np.asarray(p.hull.added_mass_kg, float)
+    return mass / np.asarray(p.hull.linear_damping[:3], float)
+
+
 def dvl_expected_reading(v_true: np.ndarray, angular_rate: np.ndarray, offset_m: np.ndarray) -> np.ndarray:
     """What a noise-free DVL reads, [..., 3]: the velocity of its mount point, v + ω × r. The
     episodes store the centre of mass's v; ω here is the measured rate (its noise, 2 mrad/s, moves
@@ -571,6 +639,11 @@ def dvl_floors(hw: Windows, truth_v: np.ndarray, pv: np.ndarray, nv: np.ndarray,
         return {"rmse": rmse(pred, ref), "epe_med_grasp": float(np.median(epe)) if len(epe) else None}
 
     n_t = hw.state[:, _VEL] - clean[hw.rows]  # the DVL's noise in the present reading v_t [N, 3]
+    # The hull's own dynamics started from the measured v_t: the noise in it is a velocity
+    # perturbation that the water's damping takes out as the hull glides (``oracle`` above carries it
+    # whole to the horizon's end, which no hull does).
+    steps = np.arange(1, hw.horizon + 1)[:, None] * L.DT_S
+    damped = fut_c + n_t[:, None] * np.exp(-steps / glide_time_constants())[None]
 
     def slopes(pred: np.ndarray) -> list[float]:  # how much of n_t each step's error carries (1: all of it)
         e = pred - fut_c
@@ -584,6 +657,8 @@ def dvl_floors(hw: Windows, truth_v: np.ndarray, pv: np.ndarray, nv: np.ndarray,
             "dvl_noise_rms_m_s": rmse(meas_fut, fut_c),
             "dvl_minus_com_velocity_rms_m_s": rmse(meas_fut, fut_t),
             "oracle_from_measured_vt": scored(oracle, meas_fut),
+            "damped_from_measured_vt": scored(damped, meas_fut),
+            "glide_time_constants_s": glide_time_constants().tolist(),
             "clean_future_vs_measured": scored(fut_c, meas_fut),
             "predictor_vs_clean": scored(pv, fut_c),
             "nominal_vs_clean": scored(nv, fut_c),

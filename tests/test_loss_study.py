@@ -158,6 +158,12 @@ def test_dvl_floors_count_only_the_noise():
     assert f["clean_future_vs_measured"]["rmse"] == pytest.approx(sigma, rel=0.05)
     assert f["oracle_from_measured_vt"]["rmse"] == pytest.approx(np.sqrt(2) * sigma, rel=0.05)
     assert f["predictor_vs_clean"]["rmse"] == pytest.approx(0.0, abs=1e-6)
+    # the hull's own damping from the measured v_t: the noise decays with each axis's glide time
+    # constant, so that floor lies between the future's own noise and the noise carried whole
+    tau = np.asarray(f["glide_time_constants_s"])
+    decay = np.exp(-2 * np.arange(1, L.H + 1)[:, None] * L.DT_S / tau).mean()
+    assert f["damped_from_measured_vt"]["rmse"] == pytest.approx(sigma * np.sqrt(1 + decay), rel=0.05)
+    assert f["clean_future_vs_measured"]["rmse"] < f["damped_from_measured_vt"]["rmse"] < f["oracle_from_measured_vt"]["rmse"]
     # the start noise: a predictor that outputs the clean future carries none of v_t's noise; perfect
     # dynamics from the measured v_t carry all of it, and taking it off leaves the future's own noise
     carried = hw.state[:, None, L.StateLayout.velocity] + (clean - dvl_expected_reading(v, w, r)[hw.rows][:, None])
@@ -435,3 +441,42 @@ def test_train_takes_the_batch_size_and_learning_rate_it_is_given(tmp_path, monk
     LS.cmd_train("E7", 2)  # the variant's own learning rate, the recipe's batch
     got = json.loads((tmp_path / "E7.json").read_text())
     assert (got["batch_size"], got["lr"]) == (64, 2e-3)
+
+
+def test_body_kinematics_turns_a_gliding_velocity_with_the_predicted_yaw():
+    """E26/E27: with no velocity offset, a call's predicted velocity is the start one fixed in the world:
+    turned by the yaw integrated (trapezoidally) from the rates, its speed kept; heave untouched."""
+    from export.loss_study import variant_model
+
+    m = variant_model("E27", PredictorConfig(state_dim=S, width=8, token_dim=4)).eval()
+    s = torch.zeros(1, S)
+    s[0, :3] = torch.tensor([0.3, -0.1, 0.05])
+    s[0, L.StateLayout.angular_rate.stop - 1] = 0.2
+    chunk = s[:, None].repeat(1, L.K, 1)
+    chunk[..., L.StateLayout.angular_rate.stop - 1] = torch.linspace(0.25, 0.45, L.K)
+    out = m.turned_chunk(s, chunk)[0]
+    rates = np.concatenate([[0.2], np.linspace(0.25, 0.45, L.K)])
+    psi = np.cumsum(0.5 * (rates[1:] + rates[:-1])) * L.DT_S
+    c, sn = np.cos(psi), np.sin(psi)
+    np.testing.assert_allclose(out[:, 0], c * 0.3 + sn * -0.1, atol=1e-6)
+    np.testing.assert_allclose(out[:, 1], -sn * 0.3 + c * -0.1, atol=1e-6)
+    np.testing.assert_allclose(out[:, 2], 0.05, atol=1e-7)
+    np.testing.assert_array_equal(out[:, 3:], chunk[0, :, 3:])
+
+
+def test_grasp_pool_gives_the_grasp_scale_windows_their_share():
+    """E28/E29: a uniform draw from the pool is grasp-scale (every thruster within ±0.4) with the share asked."""
+    from export.dataset import Windows
+    from export.loss_study import grasp_pool
+
+    n = 1000
+    a = np.random.default_rng(0).uniform(-0.9, 0.9, (n, L.COMMAND_DIM)).astype(np.float32)
+    a[300:400] *= 0.4  # a stretch of grasp-scale commands
+    w = Windows(np.arange(L.HISTORY, n - L.H - 1), np.zeros((n, S), np.float32), a, L.HISTORY, L.H)
+    small = np.abs(w.actions[:, :, L.THRUSTERS]).max(axis=(1, 2)) <= 0.4
+    assert 0 < small.sum() < len(w) / 3
+    pool = grasp_pool(w, 0.5)
+    assert set(np.unique(pool)) == set(range(len(w)))  # every window stays in
+    assert small[pool].mean() == pytest.approx(0.5, abs=0.5 / small.sum() + 0.02)
+    with pytest.raises(ValueError):
+        grasp_pool(w, 1.0)
