@@ -46,7 +46,7 @@ from aquawam_edge.cli_args import positive_float, positive_int
 from export.dataset import BLIND_KIND, DISTURBANCE_DIM, EpisodeSet, NormStats, Windows, make_windows
 from export.models import Predictor, PredictorConfig, mlp
 from export.train import (FossenLinear, TokenTeacher, TrainConfig, _fit, _learned_channels, _t, constant_velocity,
-                          end_position_error, eq4_pulses, grasp_pool, load_checkpoint, predicted_velocity,
+                          end_position_error, eq4_pulses, grasp_pool, load_checkpoint, pooled, predicted_velocity,
                           predictor_report, rmse)
 
 OUT = Path("runs/loss_study")
@@ -347,8 +347,8 @@ class PastCommands(AuxToken):
         return torch.cat(out, dim=1)
 
 
-class BodyKinematics(Predictor):
-    """E27 (and, taught, E26's BodyKinematicsAux): the vehicle's own velocity is fixed in the world
+class _TurnedVelocity:
+    """E26/E27's call (BodyKinematicsAux, BodyKinematics): the vehicle's own velocity is fixed in the world
     while nothing pushes it, so in the body frame it turns against the yaw (−ω × v), a product of two
     predicted channels that the MLPs would otherwise have to learn. Here each call's velocity offset
     is read in the frame the call starts in, and every predicted step turns the start velocity plus
@@ -377,13 +377,12 @@ class BodyKinematics(Predictor):
         return torch.cat(out, dim=1)
 
 
-class BodyKinematicsAux(AuxToken):
-    """E26: the taught token of E13 (AuxToken at weight 1) on BodyKinematics' call."""
+class BodyKinematics(_TurnedVelocity, Predictor):
+    """E27: the shipped network (untaught) on the turned-velocity call."""
 
-    turned_chunk = BodyKinematics.turned_chunk
 
-    def imagine(self, state, history, actions, residual: bool = True):
-        return BodyKinematics.imagine(self, state, history, actions, residual)
+class BodyKinematicsAux(_TurnedVelocity, AuxToken):
+    """E26: the taught token of E13 (AuxToken at weight 1) on the turned-velocity call."""
 
 
 def per_window(w: Windows, fn, chunk: int = 2048) -> np.ndarray:
@@ -487,7 +486,7 @@ def train_variant(train_es: EpisodeSet, cfg: TrainConfig, vel_weight: float, epo
     pool = grasp_pool(w, GRASP_SHARE[name]) if name in GRASP_SHARE else None
 
     def loss(idx, step):
-        b = w.take(idx if pool is None else pool[idx * len(pool) // len(w)])
+        b = w.take(pooled(idx, pool, len(w)))
         aux = AUX_WEIGHT.get(name, 1.0) * model.aux_loss(_t(b.history)) if name in AUX else 0.0
         if step < warm:
             return ms(model, b, residual=False) + aux
@@ -642,8 +641,8 @@ def dvl_floors(hw: Windows, truth_v: np.ndarray, pv: np.ndarray, nv: np.ndarray,
     # The hull's own dynamics started from the measured v_t: the noise in it is a velocity
     # perturbation that the water's damping takes out as the hull glides (``oracle`` above carries it
     # whole to the horizon's end, which no hull does).
-    steps = np.arange(1, hw.horizon + 1)[:, None] * L.DT_S
-    damped = fut_c + n_t[:, None] * np.exp(-steps / glide_time_constants())[None]
+    steps, tau = np.arange(1, hw.horizon + 1)[:, None] * L.DT_S, glide_time_constants()
+    damped = fut_c + n_t[:, None] * np.exp(-steps / tau)[None]
 
     def slopes(pred: np.ndarray) -> list[float]:  # how much of n_t each step's error carries (1: all of it)
         e = pred - fut_c
@@ -658,7 +657,7 @@ def dvl_floors(hw: Windows, truth_v: np.ndarray, pv: np.ndarray, nv: np.ndarray,
             "dvl_minus_com_velocity_rms_m_s": rmse(meas_fut, fut_t),
             "oracle_from_measured_vt": scored(oracle, meas_fut),
             "damped_from_measured_vt": scored(damped, meas_fut),
-            "glide_time_constants_s": glide_time_constants().tolist(),
+            "glide_time_constants_s": tau.tolist(),
             "clean_future_vs_measured": scored(fut_c, meas_fut),
             "predictor_vs_clean": scored(pv, fut_c),
             "nominal_vs_clean": scored(nv, fut_c),

@@ -40,6 +40,9 @@ from export.train import ESTIMATOR_THRUSTERS
 #: README "The current carried"): the runtime adds the current it measured with the DVL.
 RECIPE = {"steps": 1500, "estimator_steps": 1500, "outcome_steps": 1500, "batch_size": 64, "width": 384,
           "token_dim": 96, "teach_token": 1.0, "estimator_target": "through_water"}
+#: The options of ``aquawam train`` that ``main`` passes to both trainings, each with the value at
+#: which it is left out of the argv (untaught, no share, every channel alike); None: passed as given.
+PASSED = {"teach_token": 0.0, "estimator_thrusters": None, "grasp_share": 0.0, "full_velocity_weight": 1.0}
 #: Blind flights of the first bundle that the shipped one is trained on as well (``--blind``;
 #: models/README.md "Blind flights").
 BLIND_FLIGHTS = 120
@@ -167,20 +170,11 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(s["timings_s"], indent=1))
         return 0
     recipe = dict(RECIPE)
-    if a.teach_token is not None:
-        recipe["teach_token"] = a.teach_token
-    if a.estimator_thrusters is not None:
-        recipe["estimator_thrusters"] = a.estimator_thrusters
-    if a.grasp_share is not None:
-        recipe["grasp_share"] = a.grasp_share
-    if not recipe.get("grasp_share", 1):
-        del recipe["grasp_share"]  # none: the argv of the recipe before the share, bit for bit
-    if a.full_velocity_weight is not None:
-        recipe["full_velocity_weight"] = a.full_velocity_weight
-    if recipe.get("full_velocity_weight") == 1.0:
-        del recipe["full_velocity_weight"]  # every channel alike: the argv as before the option
-    if not recipe["teach_token"]:
-        del recipe["teach_token"]  # untaught: the argv of the recipe before teaching, bit for bit
+    for name, neutral in PASSED.items():
+        if getattr(a, name) is not None:
+            recipe[name] = getattr(a, name)
+        if neutral is not None and recipe.get(name) == neutral:
+            del recipe[name]  # the argv of the recipe before that option, so it trains bit for bit
     info = make_bundle(a.out, a.data, a.work, a.workers, a.threads, a.fresh, a.blind, recipe, a.top_share)
     print(json.dumps(info, indent=1))
     return 0

@@ -193,8 +193,9 @@ def grasp_pool(w: Windows, share: float, peak: float = GRASP_SCALE) -> np.ndarra
     grasp-scale window with that probability (TrainConfig.grasp_share).
     The thrust pulses of Eq. 4 are such windows, a seventh of a collection's: drawn as often as the
     rest, they get a seventh of the predictor's training (models/README "Where a pulse ends")."""
-    small = np.flatnonzero(np.abs(w.actions[:, :, L.THRUSTERS]).max(axis=(1, 2)) <= peak)
-    rest = len(w) - len(small)
+    mask = _subset(w, -1.0, peak)
+    small, others = np.flatnonzero(mask), np.flatnonzero(~mask)
+    rest = len(others)
     if not 0.0 < share < 1.0:
         raise ValueError(f"grasp_pool: the share must be in (0, 1), got {share}")
     if not len(small) or not rest:
@@ -203,7 +204,13 @@ def grasp_pool(w: Windows, share: float, peak: float = GRASP_SCALE) -> np.ndarra
     copies = max(len(small), int(round(share * rest / (1.0 - share))))  # the grasp-scale entries in all
     counts = np.full(len(small), copies // len(small))
     counts[: copies % len(small)] += 1  # the first windows of the remainder once more: within one of the share
-    return np.sort(np.concatenate([np.flatnonzero(~np.isin(np.arange(len(w)), small)), np.repeat(small, counts)]))
+    return np.sort(np.concatenate([others, np.repeat(small, counts)]))
+
+
+def pooled(idx: np.ndarray, pool: np.ndarray | None, n: int) -> np.ndarray:
+    """The windows a minibatch takes: ``idx``, drawn uniformly from the ``n`` windows, itself without a
+    pool, else mapped onto the pool (grasp_pool) in proportion."""
+    return idx if pool is None else pool[idx * len(pool) // n]
 
 
 def predictor_episodes(train: EpisodeSet, state_dim: int, cfg: TrainConfig) -> EpisodeSet:
@@ -238,7 +245,7 @@ def train_predictor(train: EpisodeSet, state_dim: int, cfg: TrainConfig,
     vw = cfg.velocity_weight_for(state_dim)
 
     def loss(idx, step):
-        b = w.take(idx if pool is None else pool[idx * len(pool) // len(w)])
+        b = w.take(pooled(idx, pool, len(w)))
         token = model.encode(_t(b.history)) if teacher is not None else None
         taught = cfg.teach_token * teacher.loss(token, b.disturbance) if teacher is not None else 0.0
         if step < warm:

@@ -463,20 +463,3 @@ def test_body_kinematics_turns_a_gliding_velocity_with_the_predicted_yaw():
     np.testing.assert_allclose(out[:, 2], 0.05, atol=1e-7)
     np.testing.assert_array_equal(out[:, 3:], chunk[0, :, 3:])
 
-
-def test_grasp_pool_gives_the_grasp_scale_windows_their_share():
-    """E28/E29: a uniform draw from the pool is grasp-scale (every thruster within ±0.4) with the share asked."""
-    from export.dataset import Windows
-    from export.loss_study import grasp_pool
-
-    n = 1000
-    a = np.random.default_rng(0).uniform(-0.9, 0.9, (n, L.COMMAND_DIM)).astype(np.float32)
-    a[300:400] *= 0.4  # a stretch of grasp-scale commands
-    w = Windows(np.arange(L.HISTORY, n - L.H - 1), np.zeros((n, S), np.float32), a, L.HISTORY, L.H)
-    small = np.abs(w.actions[:, :, L.THRUSTERS]).max(axis=(1, 2)) <= 0.4
-    assert 0 < small.sum() < len(w) / 3
-    pool = grasp_pool(w, 0.5)
-    assert set(np.unique(pool)) == set(range(len(w)))  # every window stays in
-    assert small[pool].mean() == pytest.approx(0.5, abs=0.5 / small.sum() + 0.02)
-    with pytest.raises(ValueError):
-        grasp_pool(w, 1.0)

@@ -443,6 +443,9 @@ def test_a_grasp_share_draws_the_grasp_scale_windows_that_often():
         pool = T.grasp_pool(w, share)
         assert set(pool.tolist()) == set(range(len(w)))  # every window is still drawn
         assert g[pool].mean() == pytest.approx(share, abs=0.03)
+    for bad in (0.0, 1.0):  # a share needs both kinds of window
+        with pytest.raises(ValueError, match="the share must be in"):
+            T.grasp_pool(w, bad)
     _, plain = T.train_predictor(small, 19, _cfg(nominal_warmup=0.0))
     _, off = T.train_predictor(small, 19, _cfg(nominal_warmup=0.0, grasp_share=0.0))
     _, shared = T.train_predictor(small, 19, _cfg(nominal_warmup=0.0, grasp_share=0.5))
