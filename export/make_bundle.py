@@ -38,8 +38,13 @@ from export.train import ESTIMATOR_THRUSTERS
 #: under DVL dropout, and the bundle's graphs and contract are those of an untaught training.
 #: The estimator estimates the velocity through the water (``estimator_target``; since 2026-12-24,
 #: README "The current carried"): the runtime adds the current it measured with the DVL.
+#: A third of each predictor minibatch is drawn from the grasp-scale windows (``grasp_share``), and
+#: the 35-dim predictor's velocity channels weigh 3 in its loss (``full_velocity_weight``; both since
+#: 2026-12-25, models/README.md "Where a pulse ends"): the held-out pulse ends nearer where it ends,
+#: most at 35 dims, the network the pulses fly on, and the closed loop flies as before.
 RECIPE = {"steps": 1500, "estimator_steps": 1500, "outcome_steps": 1500, "batch_size": 64, "width": 384,
-          "token_dim": 96, "teach_token": 1.0, "estimator_target": "through_water"}
+          "token_dim": 96, "teach_token": 1.0, "estimator_target": "through_water", "grasp_share": 1.0 / 3.0,
+          "full_velocity_weight": 3.0}
 #: The options of ``aquawam train`` that ``main`` passes to both trainings, each with the value at
 #: which it is left out of the argv (untaught, no share, every channel alike); None: passed as given.
 PASSED = {"teach_token": 0.0, "estimator_thrusters": None, "grasp_share": 0.0, "full_velocity_weight": 1.0}
@@ -158,10 +163,10 @@ def main(argv: list[str] | None = None) -> int:
                         "nominal (aquawam train --estimator-thrusters; README \"What a perfect estimator would give\")")
     p.add_argument("--grasp-share", type=share, default=None, metavar="SHARE",
                    help=f"the share of the predictors' minibatches drawn from grasp-scale windows in both "
-                        f"trainings (default {RECIPE.get('grasp_share', 0):g}; aquawam train --grasp-share)")
+                        f"trainings (default {RECIPE['grasp_share']:g}; aquawam train --grasp-share)")
     p.add_argument("--full-velocity-weight", type=positive_float, default=None, metavar="WEIGHT",
                    help="the weight of the velocity channels in the 35-dim predictor's loss in both trainings "
-                        f"(default {RECIPE.get('full_velocity_weight', 1):g}; aquawam train --full-velocity-weight)")
+                        f"(default {RECIPE['full_velocity_weight']:g}; aquawam train --full-velocity-weight)")
     p.add_argument("--top-share", type=nonnegative_float, default=0.0,
                    help="the collection's share of OU regimes at full thrust along an axis (default 0)")
     a = p.parse_args(argv)

@@ -376,7 +376,8 @@ def test_the_recorded_current_is_the_waters_velocity_in_the_body_frame():
 def test_make_bundle_passes_a_grasp_share_and_a_velocity_weight_to_both_trainings(monkeypatch, tmp_path):
     """`python -m export.make_bundle --grasp-share S` trains both stages with `aquawam train --grasp-share
     S`, and `--full-velocity-weight W` with that option; `--grasp-share 0` and `--full-velocity-weight 1`
-    leave their option out of the argv (the recipe before them, as it was)."""
+    leave their option out of the argv (the recipe before them, as it was). The shipped recipe draws a
+    third at grasp scale and weighs the 35-dim velocity 3 (since session 38)."""
     import argparse
 
     import export.make_bundle as M
@@ -399,3 +400,9 @@ def test_make_bundle_passes_a_grasp_share_and_a_velocity_weight_to_both_training
     assert seen[2]["full_velocity_weight"] == 3.0 and "full_velocity_weight" not in seen[3]
     argv = M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[2], 1)
     assert parser.parse_args(argv[1:]).full_velocity_weight == 3.0
+    M.main(["--out", str(tmp_path / "b")])
+    M.main(["--grasp-share", "0", "--full-velocity-weight", "1", "--out", str(tmp_path / "b")])
+    assert seen[4] == M.RECIPE and seen[5] == {k: v for k, v in M.RECIPE.items()
+                                               if k not in ("grasp_share", "full_velocity_weight")}
+    shipped = parser.parse_args(M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[4], 1)[1:])
+    assert shipped.grasp_share == pytest.approx(1 / 3, abs=1e-15) and shipped.full_velocity_weight == 3.0
