@@ -27,11 +27,13 @@ def test_with_yaw_adds_body_yaw_and_keeps_the_rest_of_the_plan():
 def test_at_the_boats_pace_a_counter_yaw_costs_speed_and_loses_in_J():
     """Shipped bundle, follow boat trial 0, 1.5 s in: the hull surges toward 0.44 m/s with the mixer's
     surge/sway/yaw group full, and already turns. Yaw added against the turn stops it in the
-    prediction, but slows the surge, and J prefers the plan that lets it turn."""
+    prediction, but slows the surge, and J prefers the plan that lets it turn. (The turn so far: 0.11
+    rad/s on the bundle shipped before session 38, 0.046 on the present one; a hull held on its
+    heading reads a few thousandths, as at the 6th decision.)"""
     (row,) = ya.probe("follow boat", 0, decisions=(4,), yaw_steps=(0.4,))
     assert row["mode"] == "cruise"
     assert row["group_peak"] > 0.9
-    assert row["yaw_rate_rad_s"] > 0.05
+    assert row["yaw_rate_rad_s"] > 0.03
     chosen, counter = row["added"]
     assert chosen["yaw"] == 0.0 and counter["yaw"] == -0.4
     assert chosen["J"] == pytest.approx(row["planner_best_J"], abs=0.02)  # yaw 0 is the plan the planner chose
