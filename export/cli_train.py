@@ -15,7 +15,7 @@ from aquawam_edge.cli_args import (count, fraction, nonnegative_float, positive_
 from aquawam_edge.errors import AquawamError
 from export.dataset import EpisodeSet
 from export.models import ESTIMATOR_TARGETS
-from export.train import ESTIMATOR_THRUSTERS, TrainConfig, save_checkpoint, train_all
+from export.train import ESTIMATOR_THRUSTERS, TOKEN_READS, TrainConfig, save_checkpoint, train_all
 
 SCALES = (L.VEHICLE.dim, L.FULL.dim)
 
@@ -72,6 +72,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar="WEIGHT",
                         help="the weight of the velocity channels in the 35-dim predictor's loss (3 of its 27 "
                              "learned channels; 3 gives them their share at 19 dims; 1 = every channel alike)")
+    parser.add_argument("--full-token-reads", choices=TOKEN_READS, default=d.full_token_reads,
+                        help="what the 35-dim predictor's disturbance token reads of its history: all (every "
+                             "channel, the paper's) or vehicle (the vehicle block and the commands, as at 19 dims)")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -84,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
                           outcome_steps=args.outcome_steps, teach_token=args.teach_token,
                           estimator_target=args.estimator_target, estimator_thrusters=args.estimator_thrusters,
                           grasp_share=args.grasp_share, full_velocity_weight=args.full_velocity_weight,
-                          progress=not args.no_progress)
+                          full_token_reads=args.full_token_reads, progress=not args.no_progress)
     except ValueError as exc:  # TrainConfig's own checks, for callers that build args by hand
         raise SystemExit(f"aquawam train: {exc}") from None
     # where the results go, and everything that can be wrong with the data, before the first step is trained

@@ -27,7 +27,7 @@ from pathlib import Path
 from aquawam_edge.cli import main as aquawam
 from aquawam_edge.cli_args import nonnegative_float, positive_float, share
 from export.dataset import read_settings
-from export.train import ESTIMATOR_THRUSTERS
+from export.train import ESTIMATOR_THRUSTERS, TOKEN_READS
 
 #: The shipped recipe: optimiser steps per network at batch 64, paper widths (384 / 96); sized so
 #: that collect + train + export fit in 60 minutes on the shared 2-core machine, the two scales'
@@ -47,7 +47,8 @@ RECIPE = {"steps": 1500, "estimator_steps": 1500, "outcome_steps": 1500, "batch_
           "full_velocity_weight": 3.0}
 #: The options of ``aquawam train`` that ``main`` passes to both trainings, each with the value at
 #: which it is left out of the argv (untaught, no share, every channel alike); None: passed as given.
-PASSED = {"teach_token": 0.0, "estimator_thrusters": None, "grasp_share": 0.0, "full_velocity_weight": 1.0}
+PASSED = {"teach_token": 0.0, "estimator_thrusters": None, "grasp_share": 0.0, "full_velocity_weight": 1.0,
+          "full_token_reads": "all"}
 #: Blind flights of the first bundle that the shipped one is trained on as well (``--blind``;
 #: models/README.md "Blind flights").
 BLIND_FLIGHTS = 120
@@ -167,6 +168,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--full-velocity-weight", type=positive_float, default=None, metavar="WEIGHT",
                    help="the weight of the velocity channels in the 35-dim predictor's loss in both trainings "
                         f"(default {RECIPE['full_velocity_weight']:g}; aquawam train --full-velocity-weight)")
+    p.add_argument("--full-token-reads", choices=TOKEN_READS, default=None,
+                   help="what the 35-dim predictor's token reads of its history in both trainings: all (the "
+                        "shipped recipe) or vehicle (aquawam train --full-token-reads)")
     p.add_argument("--top-share", type=nonnegative_float, default=0.0,
                    help="the collection's share of OU regimes at full thrust along an axis (default 0)")
     a = p.parse_args(argv)

@@ -48,7 +48,10 @@ class TrainConfig:
     collection's; ``grasp_pool``); 0: every window equally often; full_velocity_weight: the weight of
     the velocity channels' squared errors in the full-state (35-dim) predictor's loss, where they are
     3 of 27 learned channels against 3 of 11 in the vehicle block's (3 gives them the share they
-    have there); 1: every channel alike."""
+    have there); 1: every channel alike; full_token_reads: what the 35-dim predictor's disturbance
+    token reads of its history, "all" (every channel, the paper's) or "vehicle" (the vehicle block's
+    19 channels and the commands: the arm's and the object's columns of E_φ's first layer held at
+    zero, ``vehicle_only_token``; the graph and the contract unchanged)."""
 
     steps: int = 3000
     batch_size: int = 64
@@ -72,6 +75,7 @@ class TrainConfig:
     estimator_thrusters: str = "all"
     grasp_share: float = 0.0
     full_velocity_weight: float = 1.0
+    full_token_reads: str = "all"
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -87,6 +91,8 @@ class TrainConfig:
             raise ValueError(f"full_velocity_weight must be a positive number, got {self.full_velocity_weight}")
         if not 0.0 <= self.grasp_share < 1.0:
             raise ValueError(f"grasp_share must be in [0, 1), got {self.grasp_share}")
+        if self.full_token_reads not in TOKEN_READS:
+            raise ValueError(f"full_token_reads must be one of {TOKEN_READS}, got {self.full_token_reads!r}")
         if self.estimator_thrusters not in ESTIMATOR_THRUSTERS:
             raise ValueError(f"estimator_thrusters must be one of {ESTIMATOR_THRUSTERS}, got {self.estimator_thrusters!r}")
 
@@ -182,6 +188,26 @@ class TokenTeacher(nn.Module):
         return ((self.head(token) - self.target(disturbance)) ** 2).mean()
 
 
+#: TrainConfig.full_token_reads: the history channels the 35-dim predictor's token reads.
+TOKEN_READS = ("all", "vehicle")
+
+
+def vehicle_only_token(model: Predictor) -> torch.utils.hooks.RemovableHandle:
+    """Make E_φ read only the vehicle block and the commands of a full-state history: the columns of
+    its first layer for the arm's and the object's channels are set to zero and their gradient held
+    at zero, so they stay zero through AdamW (its decoupled decay keeps a zero at zero). The 19-dim
+    token reads the same channels; the exported graph is the same function of the same inputs.
+    Returns the gradient hook's handle (remove it once trained)."""
+    if model.config.state_dim != L.FULL.dim or model.encoder is None:
+        raise ValueError("vehicle_only_token: for a 35-dim predictor with a token")
+    weight = model.encoder.embed[0].weight  # [width, S + 13]: the history's state columns, then the command's
+    cols = torch.zeros(weight.shape[1], dtype=torch.bool)
+    cols[L.VEHICLE.dim : L.FULL.dim] = True
+    with torch.no_grad():
+        weight[:, cols] = 0.0
+    return weight.register_hook(lambda g: g.masked_fill(cols[None, :], 0.0))
+
+
 #: The grasp scale: every thruster command within this over a window's horizon (the report's pulse windows).
 GRASP_SCALE = 0.40
 
@@ -230,6 +256,8 @@ def train_predictor(train: EpisodeSet, state_dim: int, cfg: TrainConfig,
     model = Predictor(PredictorConfig(state_dim=state_dim, width=cfg.width, token_dim=cfg.token_dim,
                                       use_token=cfg.use_token))
     model.set_normalization(NormStats.from_episodes(es))
+    masked = vehicle_only_token(model) if cfg.full_token_reads == "vehicle" and state_dim == L.FULL.dim \
+        and cfg.use_token else None
     warm = int(cfg.nominal_warmup * cfg.steps)
     teacher = None
     if cfg.teach_token:
@@ -255,7 +283,10 @@ def train_predictor(train: EpisodeSet, state_dim: int, cfg: TrainConfig,
             full = full + cfg.nominal_weight * multistep_loss(model, b, residual=False, velocity_weight=vw)
         return full + taught
 
-    return model, _fit(module, len(w), loss, cfg, cfg.steps, f"predictor {state_dim}", check)
+    losses = _fit(module, len(w), loss, cfg, cfg.steps, f"predictor {state_dim}", check)
+    if masked is not None:
+        masked.remove()
+    return model, losses
 
 
 #: TrainConfig.estimator_thrusters: the episodes the estimator trains on.

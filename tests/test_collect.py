@@ -373,11 +373,12 @@ def test_the_recorded_current_is_the_waters_velocity_in_the_body_frame():
     assert got.dtype == np.float32 and current_body([], []).shape == (0, 3)
 
 
-def test_make_bundle_passes_a_grasp_share_and_a_velocity_weight_to_both_trainings(monkeypatch, tmp_path):
+def test_make_bundle_passes_the_share_the_velocity_weight_and_the_token_reads_to_both_trainings(monkeypatch, tmp_path):
     """`python -m export.make_bundle --grasp-share S` trains both stages with `aquawam train --grasp-share
     S`, and `--full-velocity-weight W` with that option; `--grasp-share 0` and `--full-velocity-weight 1`
     leave their option out of the argv (the recipe before them, as it was). The shipped recipe draws a
-    third at grasp scale and weighs the 35-dim velocity 3 (since session 38)."""
+    third at grasp scale and weighs the 35-dim velocity 3 (since session 38). `--full-token-reads
+    vehicle` passes that option the same way, and its default ("all") leaves it out."""
     import argparse
 
     import export.make_bundle as M
@@ -406,3 +407,10 @@ def test_make_bundle_passes_a_grasp_share_and_a_velocity_weight_to_both_training
                                                if k not in ("grasp_share", "full_velocity_weight")}
     shipped = parser.parse_args(M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[4], 1)[1:])
     assert shipped.grasp_share == pytest.approx(1 / 3, abs=1e-15) and shipped.full_velocity_weight == 3.0
+    assert shipped.full_token_reads == "all"
+    M.main(["--full-token-reads", "vehicle", "--out", str(tmp_path / "b")])
+    M.main(["--full-token-reads", "all", "--out", str(tmp_path / "b")])
+    assert seen[6] == {**M.RECIPE, "full_token_reads": "vehicle"} and seen[7] == M.RECIPE
+    argv = M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[6], 1)
+    assert parser.parse_args(argv[1:]).full_token_reads == "vehicle"
+    assert "--full-token-reads" not in M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[7], 1)

@@ -477,3 +477,32 @@ def test_the_full_states_velocity_weight_weighs_its_velocity_channels_alone():
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="full_velocity_weight"):
             _cfg(full_velocity_weight=bad)
+
+
+def test_a_vehicle_only_token_reads_neither_the_arm_nor_the_object():
+    """TrainConfig.full_token_reads "vehicle": the 35-dim predictor's E_φ keeps the first layer's arm
+    and object columns at zero through training, so its token is the same whatever those channels of
+    the history hold, and the rest of the network still learns; the 19-dim predictor, and "all", train
+    as before; other values are refused."""
+    es = synthetic_episodes(4, 80, 35, seed=3)
+    cfg = _cfg(full_token_reads="vehicle")
+    m, losses = T.train_predictor(es, 35, cfg)
+    weight = m.encoder.embed[0].weight.detach()
+    assert float(weight[:, L.VEHICLE.dim : L.FULL.dim].abs().max()) == 0.0
+    assert float(weight[:, : L.VEHICLE.dim].abs().min()) > 0.0 and float(weight[:, L.FULL.dim :].abs().max()) > 0.0
+    assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:5])
+    w = make_windows(es).take(slice(0, 6))
+    h = T._t(w.history)
+    other = h.clone()
+    other[..., L.VEHICLE.dim : L.FULL.dim] = torch.randn(other[..., L.VEHICLE.dim : L.FULL.dim].shape)
+    with torch.no_grad():
+        torch.testing.assert_close(m.encode(other), m.encode(h), rtol=0, atol=0)
+        changed = h.clone()
+        changed[..., 0] += 1.0  # a vehicle channel still moves it
+        assert not torch.equal(m.encode(changed), m.encode(h))
+    full, _ = T.train_predictor(es, 35, _cfg())
+    assert float(full.encoder.embed[0].weight.detach()[:, L.VEHICLE.dim : L.FULL.dim].abs().max()) > 0.0
+    assert T.train_predictor(es, 35, _cfg(full_token_reads="all"))[1] == T.train_predictor(es, 35, _cfg())[1]
+    assert T.train_predictor(es, 19, cfg)[1] == T.train_predictor(es, 19, _cfg())[1]
+    with pytest.raises(ValueError, match="full_token_reads"):
+        _cfg(full_token_reads="arm")
