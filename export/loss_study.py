@@ -46,8 +46,8 @@ from aquawam_edge.cli_args import positive_float, positive_int
 from export.dataset import BLIND_KIND, DISTURBANCE_DIM, EpisodeSet, NormStats, Windows, make_windows
 from export.models import Predictor, PredictorConfig, mlp
 from export.train import (FossenLinear, TokenTeacher, TrainConfig, _fit, _learned_channels, _t, constant_velocity,
-                          end_position_error, eq4_pulses, grasp_pool, load_checkpoint, pooled, predicted_velocity,
-                          predictor_report, rmse)
+                          end_position_error, eq4_pulses, grasp_pool, load_checkpoint, median_end_position_error,
+                          pooled, predicted_velocity, predictor_report, rmse)
 
 OUT = Path("runs/loss_study")
 DATA = Path("data/aquawam-v1b")
@@ -366,15 +366,9 @@ class _TurnedVelocity:
         turned = torch.stack([c * vx + sn * vy, -sn * vx + c * vy], dim=-1)
         return torch.cat([chunk[..., : _VEL.start], turned, chunk[..., _VEL.start + 2 :]], dim=-1)
 
-    def imagine(self, state, history, actions, residual: bool = True, token=None):
-        B, k = actions.shape[0], self.config.k
-        d = (self.encode(history) if token is None else token).expand(B, -1)
-        s, out = state.expand(B, -1), []
-        for i in range(self.config.calls):
-            chunk = self.turned_chunk(s, self.step(s, actions[:, i * k : (i + 1) * k], d, residual))
-            out.append(chunk)
-            s = chunk[:, -1]
-        return torch.cat(out, dim=1)
+    def step(self, s, a, d, residual: bool = True):
+        """Predictor.step's call, turned (Predictor.imagine chains it)."""
+        return self.turned_chunk(s, super().step(s, a, d, residual))
 
 
 class BodyKinematics(_TurnedVelocity, Predictor):
@@ -634,8 +628,7 @@ def dvl_floors(hw: Windows, truth_v: np.ndarray, pv: np.ndarray, nv: np.ndarray,
     oracle = hw.state[:, None, _VEL] + (fut_c - clean[hw.rows][:, None])  # perfect dynamics from the measured v_t
 
     def scored(pred: np.ndarray, ref: np.ndarray) -> dict:
-        epe = end_position_error(pred[grasp], ref[grasp])
-        return {"rmse": rmse(pred, ref), "epe_med_grasp": float(np.median(epe)) if len(epe) else None}
+        return {"rmse": rmse(pred, ref), "epe_med_grasp": median_end_position_error(pred, ref, grasp)}
 
     n_t = hw.state[:, _VEL] - clean[hw.rows]  # the DVL's noise in the present reading v_t [N, 3]
     # The hull's own dynamics started from the measured v_t: the noise in it is a velocity
@@ -790,8 +783,7 @@ def cmd_breakdown(name: str, checkpoint: Path | None = None) -> None:
     # the same network fed the filtered velocity (state and history), as a runtime could filter the DVL
     fw = with_filtered_velocity(hw, theta)
     ff = predicted_velocity(model, fw)
-    lf["network_fed_filtered_v"] = {"rmse": rmse(ff, true), "epe_med_grasp": float(np.median(
-        end_position_error(ff[grasp], true[grasp]))) if grasp.any() else None}
+    lf["network_fed_filtered_v"] = {"rmse": rmse(ff, true), "epe_med_grasp": median_end_position_error(ff, true, grasp)}
     floors["start_noise"]["linear_filter"] = lf
     # the same floors' end-position medians on Eq. 4's pulse windows alone
     floors["eq4_pulses"] = {k: v["epe_med_grasp"] for k, v in dvl_floors(hw, tv, pv, nv, eq4_pulses(hw)).items()

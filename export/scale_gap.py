@@ -9,9 +9,9 @@ block (the first 19 channels of a full state are the vehicle state: aquawam_edge
 whole and as its nominal network alone, on the report's held-out windows (the collection's held-out
 episodes, blind flights apart) and on a seeded sample of the training windows. The checkpoints
 give ``predictor_19`` and ``predictor_35`` (the first that holds each) and the split (the first's
-recorded training config, as ``export.train.held_out`` reads it). Figures: the 2-s velocity RMSE, and the pulse end-position
-error's median on the grasp-scale windows and on Eq. 4's pulses (``export.train.predictor_report``'s
-measures). models/README.md "The 35-dim token reads the vehicle".
+recorded training config, as ``export.train.split_as_trained`` reads it). Figures: the 2-s velocity
+RMSE, and the pulse end-position error's median on the grasp-scale windows and on Eq. 4's pulses
+(``export.train.predictor_report``'s measures). models/README.md "The 35-dim token reads the vehicle".
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ import numpy as np
 from aquawam_edge import layout as L
 from aquawam_edge.atomic import atomic_write_text, json_finite
 from export.dataset import BLIND_KIND, EpisodeSet, Windows, make_windows
-from export.train import (GRASP_SCALE, _VEL, TrainConfig, _subset, end_position_error, eq4_pulses,
-                          load_checkpoint, predicted_velocity, rmse)
+from export.train import (GRASP_SCALE, _VEL, TrainConfig, _subset, eq4_pulses, load_checkpoint,
+                          median_end_position_error, predicted_velocity, rmse, split_as_trained)
 
 
 def vehicle_view(w: Windows) -> Windows:
@@ -38,12 +38,9 @@ def vehicle_view(w: Windows) -> Windows:
 def scores(pred_v: np.ndarray, w: Windows) -> dict:
     true = w.future[:, :, _VEL]
     g, p = _subset(w, -1.0, GRASP_SCALE), eq4_pulses(w)
-
-    def median(mask):
-        return float(np.median(end_position_error(pred_v[mask], true[mask]))) if mask.any() else None
-
-    return {"velocity_rmse_2s_m_s": rmse(pred_v, true), "pulse_end_median_m": median(g), "n_grasp_scale": int(g.sum()),
-            "eq4_pulse_end_median_m": median(p), "n_eq4": int(p.sum())}
+    return {"velocity_rmse_2s_m_s": rmse(pred_v, true), "pulse_end_median_m": median_end_position_error(pred_v, true, g),
+            "n_grasp_scale": int(g.sum()), "eq4_pulse_end_median_m": median_end_position_error(pred_v, true, p),
+            "n_eq4": int(p.sum())}
 
 
 def same_windows(models: dict, w35: Windows) -> dict:
@@ -56,13 +53,13 @@ def same_windows(models: dict, w35: Windows) -> dict:
 
 
 def scale_gap(models: dict, es: EpisodeSet, config: dict | None = None, train_sample: int = 40000) -> dict:
-    """config: the training's recorded config (its split; TrainConfig's defaults where absent)."""
-    cfg = {**vars(TrainConfig()), **(config or {})}
-    train, held = es.split(cfg["held_out_fraction"], cfg["seed"])
+    """config: the training's recorded config (its split, export.train.split_as_trained)."""
+    train, held = split_as_trained(es, config)
     held = held.select(lambda e: e.kind != BLIND_KIND)  # as the training report's predictor figures
     tr = make_windows(train.at_scale(L.FULL.dim))
     if train_sample and len(tr) > train_sample:
-        tr = tr.take(np.sort(np.random.default_rng(cfg["seed"]).choice(len(tr), train_sample, replace=False)))
+        seed = (config or {}).get("seed", TrainConfig.seed)
+        tr = tr.take(np.sort(np.random.default_rng(seed).choice(len(tr), train_sample, replace=False)))
     return {"held_out": same_windows(models, make_windows(held.at_scale(L.FULL.dim))),
             "training_sample": same_windows(models, tr)}
 

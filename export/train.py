@@ -426,11 +426,16 @@ def save_checkpoint(path, models: dict[str, nn.Module], fingerprint: str, extra:
     atomic_write(path, lambda f: f.write(buf.getbuffer()))
 
 
-def held_out(es: EpisodeSet, config: dict | None = None) -> EpisodeSet:
-    """The held-out part of ``es`` as training split it: by ``config``, a checkpoint's recorded
+def split_as_trained(es: EpisodeSet, config: dict | None = None) -> tuple[EpisodeSet, EpisodeSet]:
+    """(train, held out) of ``es`` as training split it: by ``config``, a checkpoint's recorded
     training config (its report's ``config``; TrainConfig's defaults where absent)."""
     cfg = {**vars(TrainConfig()), **(config or {})}
-    return es.split(cfg["held_out_fraction"], cfg["seed"])[1]
+    return es.split(cfg["held_out_fraction"], cfg["seed"])
+
+
+def held_out(es: EpisodeSet, config: dict | None = None) -> EpisodeSet:
+    """The held-out part of ``es`` as training split it (split_as_trained)."""
+    return split_as_trained(es, config)[1]
 
 
 def load_checkpoint(path) -> tuple[dict[str, nn.Module], str, dict]:
@@ -525,6 +530,11 @@ def end_position_error(pred_v: np.ndarray, true_v: np.ndarray) -> np.ndarray:
     return np.linalg.norm(L.DT_S * (pred_v - true_v).sum(axis=1), axis=1)
 
 
+def median_end_position_error(pred_v: np.ndarray, true_v: np.ndarray, mask: np.ndarray) -> float | None:
+    """The median of end_position_error over the windows ``mask`` selects, m; None when it selects none."""
+    return float(np.median(end_position_error(pred_v[mask], true_v[mask]))) if mask.any() else None
+
+
 def auc(scores: np.ndarray, labels: np.ndarray) -> float:
     """Area under the ROC curve (Mann–Whitney, ties counted half)."""
     pos, neg = scores[labels > 0.5], scores[labels <= 0.5]
@@ -585,18 +595,17 @@ def predictor_report(model: Predictor, held: Windows, train: Windows) -> dict:
     best = min(out["all"][b]["velocity_rmse_2s_m_s"] for b in ("constant_velocity", "nominal_only", "fossen_linear"))
     ratio = out["all"]["predictor"]["velocity_rmse_2s_m_s"] / best if best > 0 else float("nan")
     g = _subset(held, -1.0, GRASP_SCALE)
-    epe = end_position_error(preds["predictor"][g], true[g])
     out["ratio_to_best_baseline"] = ratio
     out["target_ratio_le_0_5_met"] = bool(ratio <= 0.5)
     # every grasp-scale window (coasts and dead-band commands included); the issue's target is on
     # Eq. 4's pulses themselves, eq4_pulse_end_position_error_m below
-    out["pulse_end_position_error_m"] = {"median": float(np.median(epe)) if len(epe) else None, "n": int(g.sum())}
+    out["pulse_end_position_error_m"] = {"median": median_end_position_error(preds["predictor"], true, g),
+                                         "n": int(g.sum())}
     # The same error on the windows that are Eq. 4's pulses themselves (a pulse, then a coast): mostly
     # play's pulse regime (export.play.BodyOU). A diagonal pulse of 0.4 drives a thruster beyond 0.4,
     # so a few of them are not grasp-scale windows.
     p = eq4_pulses(held)
-    med = {name: float(np.median(end_position_error(preds[name][p], true[p]))) if p.any() else None
-           for name in ("predictor", "nominal_only")}
+    med = {name: median_end_position_error(preds[name], true, p) for name in ("predictor", "nominal_only")}
     out["eq4_pulse_end_position_error_m"] = {"n": int(p.sum()), "median": med["predictor"],
                                              "nominal_only_median": med["nominal_only"],
                                              "target_median_le_0_01_met": bool(p.any() and med["predictor"] <= 0.01)}
