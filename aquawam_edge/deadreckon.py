@@ -64,10 +64,13 @@ class DeadReckoner:
         self._altitude0_m = float(altitude_m)
 
     def step(self, velocity_body_m_s: np.ndarray, roll: float, pitch: float, yaw: float,
-             depth_m: float, dt_s: float) -> np.ndarray:
-        """Advance by dt_s with body velocity (3,) and attitude in rad; returns the position (3,)."""
+             depth_m: float, dt_s: float, rotation: np.ndarray | None = None) -> np.ndarray:
+        """Advance by dt_s with body velocity (3,) and attitude in rad; returns the position (3,).
+        rotation: rotation_world_from_body(roll, pitch, yaw), where the caller has it already (here
+        and in reanchor and to_world)."""
         dt = min(max(float(dt_s), 0.0), self.config.max_step_s)
-        v_world = rotation_world_from_body(roll, pitch, yaw) @ np.asarray(velocity_body_m_s, np.float64)
+        r = rotation_world_from_body(roll, pitch, yaw) if rotation is None else rotation
+        v_world = r @ np.asarray(velocity_body_m_s, np.float64)
         self.position_ned_m[:2] += v_world[:2] * dt
         self.position_ned_m[2] = depth_m
         return self.position_ned_m.copy()
@@ -80,14 +83,17 @@ class DeadReckoner:
         """Altitude implied by the depth change since the anchor (NaN if none was known)."""
         return self._altitude0_m - (float(depth_m) - self._depth0_m)
 
-    def reanchor(self, target_ned_m: np.ndarray, roll: float, pitch: float, yaw: float) -> np.ndarray:
+    def reanchor(self, target_ned_m: np.ndarray, roll: float, pitch: float, yaw: float,
+                 rotation: np.ndarray | None = None) -> np.ndarray:
         """A world target (3,) NED expressed in the body frame of the dead-reckoned pose (3,)."""
-        r = rotation_world_from_body(roll, pitch, yaw)
+        r = rotation_world_from_body(roll, pitch, yaw) if rotation is None else rotation
         return r.T @ (np.asarray(target_ned_m, np.float64) - self.position_ned_m)
 
-    def to_world(self, point_body_m: np.ndarray, roll: float, pitch: float, yaw: float) -> np.ndarray:
+    def to_world(self, point_body_m: np.ndarray, roll: float, pitch: float, yaw: float,
+                 rotation: np.ndarray | None = None) -> np.ndarray:
         """A body-frame point (3,) placed in NED at the dead-reckoned pose (3,): the inverse of reanchor."""
-        return self.position_ned_m + rotation_world_from_body(roll, pitch, yaw) @ np.asarray(point_body_m, np.float64)
+        r = rotation_world_from_body(roll, pitch, yaw) if rotation is None else rotation
+        return self.position_ned_m + r @ np.asarray(point_body_m, np.float64)
 
 
 class BlindPosition:

@@ -182,6 +182,7 @@ class OnnxPredictor:
         self.balance_rate = balance_rate
         self.part_speed = np.ones(shards)  # each part's speed relative to the caller's (index 0)
         self._shard_bindings = [session.session.io_binding() for _ in range(shards)]
+        self._held: dict = {}  # io binding → what it holds bound (_bind_input); the keys keep them alive
 
     @property
     def shards(self) -> int:
@@ -213,12 +214,29 @@ class OnnxPredictor:
             edges[i] = min(max(edges[i], edges[i - 1] + lo), b - (n - i) * lo)
         return edges
 
-    @staticmethod
-    def _bind(binding, inputs: dict, acts: np.ndarray, out: np.ndarray, lo: int, hi: int) -> None:
-        for name, buf in inputs.items():
+    def _bind_input(self, binding, name: str, buf: np.ndarray) -> None:
+        """Bind ``buf`` to the input ``name`` unless the binding holds that memory already. A binding
+        refers to a C-contiguous array's memory (and keeps the array alive), so the same address
+        and shape is the same input, whatever was written into it since; anything else is bound."""
+        held = self._held.setdefault(binding, {})
+        key = (buf.ctypes.data, buf.shape, buf.dtype.str) if buf.flags.c_contiguous else None
+        if key is None or held.get(name) != key:
             binding.bind_cpu_input(name, buf)
-        binding.bind_cpu_input("actions", acts[lo:hi])
-        binding.bind_output("states", "cpu", 0, np.float32, [hi - lo, *out.shape[1:]], out[lo:hi].ctypes.data)
+            held[name] = key
+
+    def _bind_output(self, binding, name: str, buf: np.ndarray) -> None:
+        """Bind the float32 C-contiguous ``buf`` as the output ``name`` unless it is bound already."""
+        held = self._held.setdefault(binding, {})
+        key = (buf.ctypes.data, buf.shape)
+        if held.get(name) != key:
+            binding.bind_output(name, "cpu", 0, np.float32, list(buf.shape), buf.ctypes.data)
+            held[name] = key
+
+    def _bind(self, binding, inputs: dict, acts: np.ndarray, out: np.ndarray, lo: int, hi: int) -> None:
+        for name, buf in inputs.items():
+            self._bind_input(binding, name, buf)
+        self._bind_input(binding, "actions", acts[lo:hi])
+        self._bind_output(binding, "states", out[lo:hi])
 
     def _run_sharded(self, session, bindings, inputs: dict, acts: np.ndarray, out: np.ndarray) -> None:
         """Bind ``inputs`` (the same for every part), acts[lo:hi] and out[lo:hi], then run, for each
@@ -366,9 +384,9 @@ class OnnxPredictor:
     def _run_token(self, session, binding, inputs: dict, kind: str) -> None:
         """Run a token graph (whole, or the rest after a prepared prefix) into the token buffers."""
         for name, buf in inputs.items():
-            binding.bind_cpu_input(name, buf)
+            self._bind_input(binding, name, buf)
         for name, buf in zip(self.token_split.frontier, self._token_out):
-            binding.bind_output(name, "cpu", 0, np.float32, list(buf.shape), buf.ctypes.data)
+            self._bind_output(binding, name, buf)
         session.run_with_iobinding(binding)
         self.token_runs[kind] += 1
 

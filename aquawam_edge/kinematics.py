@@ -69,7 +69,7 @@ def rotate(rv: np.ndarray, u: np.ndarray, inverse: bool = False) -> np.ndarray:
 def _step_means(now: np.ndarray, ahead: np.ndarray, scale: float) -> np.ndarray:
     """(3, H, B): scale × each step's mean of its start and end value, from ahead (B, H, 3), the
     first step starting at now (3,); float32 or float64 as ahead is."""
-    a = np.moveaxis(np.asarray(ahead), -1, 0).swapaxes(1, 2)  # (3, H, B), a view
+    a = np.asarray(ahead).transpose(2, 1, 0)  # (3, H, B), a view
     m = np.empty(a.shape, np.result_type(a.dtype, np.float32))
     np.add(a[:, 1:], a[:, :-1], out=m[:, 1:])
     np.add(a[:, 0], np.asarray(now, m.dtype)[:, None], out=m[:, 0])

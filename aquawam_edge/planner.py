@@ -231,6 +231,7 @@ class Planner:
         self._current_h = np.zeros((HISTORY, S_VEH + COMMAND_DIM), np.float32)
         self._current_v = np.zeros(3)
         self._current_r = np.eye(3)
+        self._r_wb = np.eye(3)  # R(roll, pitch, yaw) of the decision under way (decide())
         self._current_dt = 0.0
         self._object_ned: np.ndarray | None = None
         self._p_last, self._close_last = float("nan"), False
@@ -262,6 +263,7 @@ class Planner:
             return self._reject("rejected_input", "state or history non-finite or out of range", t0, started, 0.0,
                                 not obs.dvl_valid)
         state, roll, pitch, yaw = self._state, float(obs.attitude_rad[0]), float(obs.attitude_rad[1]), float(obs.attitude_rad[2])
+        self._r_wb = r_wb = rotation_world_from_body(roll, pitch, yaw)  # the decision's attitude, once
         blind = not obs.dvl_valid
         alpha, t_est = 1.0, 0.0
         if blind:
@@ -277,9 +279,9 @@ class Planner:
             if self._carry and self._run_s >= c.current_settle_s:
                 self._current_h[:] = self._estimator_history()
                 self._current_v[:] = self._v_dvl
-                self._current_r[:] = rotation_world_from_body(roll, pitch, yaw)
+                self._current_r[:] = r_wb
                 self._current_dt, self._current_next = dt, True
-            self.dr.step(self._v_dvl, roll, pitch, yaw, float(state[FULL.depth]), self._dr_dt)
+            self.dr.step(self._v_dvl, roll, pitch, yaw, float(state[FULL.depth]), self._dr_dt, r_wb)
             self._dr_dt = 0.0
             self.dr.observe_altitude(float(state[FULL.altitude]), float(state[FULL.depth]))
         self._was_blind = blind
@@ -302,7 +304,7 @@ class Planner:
         if yaw_err is not None and not np.isfinite(yaw_err):
             return self._reject("rejected_input", "non-finite goal heading error", t0, started, t_est, blind)
         if face and not in_reach:
-            w = vg - rotation_world_from_body(roll, pitch, yaw).T @ self.current_world_m_s
+            w = vg - r_wb.T @ self.current_world_m_s
             if float(np.hypot(w[0], w[1])) > c.blind_face_water_m_s:
                 yaw_err = float(np.arctan2(w[1], w[0]))
         if in_reach:
@@ -459,12 +461,12 @@ class Planner:
         if not self._estimate_ok(v_hat, sigma):
             return False
         if self._carry:  # through the water: the current measured with the DVL, into the body frame
-            v_hat = v_hat + rotation_world_from_body(roll, pitch, yaw).T @ self.current_world_m_s
+            v_hat = v_hat + self._r_wb.T @ self.current_world_m_s
         state[FULL.velocity] = v_hat
         vel = self._history[:, FULL.velocity]
         lost = ~np.isfinite(vel)
         vel[lost] = np.broadcast_to(v_hat, vel.shape)[lost]
-        self.dr.step(v_hat, roll, pitch, yaw, float(state[FULL.depth]), self._dr_dt)
+        self.dr.step(v_hat, roll, pitch, yaw, float(state[FULL.depth]), self._dr_dt, self._r_wb)
         self._dr_dt = 0.0
         self.trust.update(v_hat, sigma)
         return True
@@ -501,9 +503,11 @@ class Planner:
         """Keep the object anchored in the dead-reckoned world frame; re-anchor it when unseen."""
         state = self._state
         if obs.object_visible:  # the object in the body frame: the gripper's lever plus its offset
-            self._object_ned = self.dr.to_world(self._r_bg @ state[FULL.object_pos] + self._lever, roll, pitch, yaw)
+            self._object_ned = self.dr.to_world(self._r_bg @ state[FULL.object_pos] + self._lever, roll, pitch, yaw,
+                                                self._r_wb)
         elif self._object_ned is not None:
-            state[FULL.object_pos] = self._r_bg.T @ (self.dr.reanchor(self._object_ned, roll, pitch, yaw) - self._lever)
+            state[FULL.object_pos] = self._r_bg.T @ (self.dr.reanchor(self._object_ned, roll, pitch, yaw, self._r_wb)
+                                                     - self._lever)
             state[FULL.object_rot] = np.where(np.isfinite(state[FULL.object_rot]), state[FULL.object_rot], 0.0)
         else:
             state[FULL.object_pos] = 0.0
@@ -517,7 +521,7 @@ class Planner:
         """v_g toward the waypoint (dead-reckoned) or as given; ``slow``: capped at blind_speed_max_m_s."""
         c = self.config
         if obs.waypoint_ned_m is not None:
-            r = self.dr.reanchor(obs.waypoint_ned_m, roll, pitch, yaw)
+            r = self.dr.reanchor(obs.waypoint_ned_m, roll, pitch, yaw, self._r_wb)
             dist = float(np.linalg.norm(r))
             vg = r / dist * min(c.score.v_max_m_s, dist) if dist > 1e-6 else np.zeros(3)
         else:

@@ -73,26 +73,38 @@ class InputCheck:
         self.required = [[~(_DVL | _OBJ), ~_DVL], [~_OBJ, np.ones(S_FULL, bool)]]
         self.hist_required = ~(_DVL | _OBJ)
 
-    def _in_range(self, x: np.ndarray, required: np.ndarray) -> bool:
+    def _in_range(self, x: np.ndarray, required: np.ndarray, ok: np.ndarray | None = None) -> bool:
+        """Every ``required`` channel finite, every finite value within its range. ``ok``: x's
+        within-range mask, when the caller has it (a value within its finite range is finite)."""
+        if ok is None:
+            with np.errstate(invalid="ignore"):
+                ok = (x >= self.low) & (x <= self.high)
         finite = np.isfinite(x)
         if not finite[..., required].all():
             return False
-        with np.errstate(invalid="ignore"):
-            ok = (x >= self.low) & (x <= self.high)
         return bool((ok | ~finite).all())
 
+    def _within(self, x: np.ndarray) -> np.ndarray:
+        return (x >= self.low) & (x <= self.high)
+
     def state(self, state: np.ndarray, dvl_valid: bool, object_visible: bool) -> bool:
-        return self._in_range(state, self.required[int(dvl_valid)][int(object_visible)])
+        ok = self._within(state)
+        if ok.all():  # every channel finite and in range: the usual case, one pass
+            return True
+        return self._in_range(state, self.required[int(dvl_valid)][int(object_visible)], ok)
 
     def history(self, history: np.ndarray, state: np.ndarray, dvl_valid: bool) -> bool:
         """Check the rows; with the DVL, fill a missing velocity/altitude with the present one."""
         cmd = history[:, S_FULL:]
-        if not (np.isfinite(cmd).all() and (cmd >= self.cmd_low).all() and (cmd <= self.cmd_high).all()):
+        if not ((cmd >= self.cmd_low) & (cmd <= self.cmd_high)).all():  # NaN fails both: finite too
             return False
-        if not self._in_range(history[:, :S_FULL], self.hist_required):
+        rows = history[:, :S_FULL]
+        ok = self._within(rows)
+        if ok.all():  # every row finite and in range: nothing to fill
+            return True
+        if not self._in_range(rows, self.hist_required, ok):
             return False
         if dvl_valid:
-            rows = history[:, :S_FULL]
             np.copyto(rows, state, where=_DVL & ~np.isfinite(rows))
         return True
 
@@ -121,9 +133,10 @@ def load_observation(obs, bounds: InputBounds, check: InputCheck, state: np.ndar
     if st.shape != (S_FULL,) or hi.shape != history.shape or np.shape(obs.attitude_rad) != (3,) \
             or np.shape(obs.goal_velocity_body_m_s) != (3,):
         return False
-    if not (np.isfinite(obs.attitude_rad).all() and np.isfinite(obs.goal_velocity_body_m_s).all()
-            and np.abs(obs.attitude_rad).max() <= 2 * np.pi
-            and np.abs(obs.goal_velocity_body_m_s).max() <= bounds.velocity_m_s and np.isfinite(obs.dt_s)):
+    # |x| ≤ a finite bound holds for finite x only (NaN and ±inf fail it): finite and in range at once
+    if not ((np.abs(obs.attitude_rad) <= 2 * np.pi).all() and (np.abs(obs.goal_velocity_body_m_s)
+                                                               <= bounds.velocity_m_s).all()
+            and np.isfinite(obs.dt_s)):
         return False
     if obs.waypoint_ned_m is not None and not (np.shape(obs.waypoint_ned_m) == (3,)
                                                and np.isfinite(obs.waypoint_ned_m).all()):

@@ -378,3 +378,34 @@ def test_decisions_are_the_same_whether_prepare_runs_between_them_or_not(bundle_
             assert da.mode == db.mode == ("pulse" if visible else "cruise")
             np.testing.assert_array_equal(da.plan, db.plan)
             np.testing.assert_array_equal(da.future, db.future)
+
+
+def test_buffers_written_anew_are_read_anew_and_bound_once(bundle_dir):
+    """An io binding refers to its buffers' memory, so each is bound once (OnnxPredictor._bind_input):
+    the same actions array written anew, another state and another history give the states of a
+    whole-graph predictor, and a call on buffers bound already binds nothing."""
+    from aquawam_edge.bundle import load_bundle
+    from aquawam_edge.imagination import networks_from_bundle
+
+    bundle = load_bundle(bundle_dir)
+    p = networks_from_bundle(bundle, CPU_ONLY, max_batch=64, warmup_batch=8, shards=2).full
+    whole = networks_from_bundle(bundle, CPU_ONLY, max_batch=64, warmup_batch=8, token_split=False).full
+    p.min_shard, p.balance_rate = 4, 0.0  # equal parts: the same cut every call
+    binds = []
+    for b in p._rollout_bindings:
+        for name in ("bind_cpu_input", "bind_output"):
+            fn = getattr(b, name)
+            setattr(b, name, lambda *a, fn=fn, name=name: (binds.append(name), fn(*a))[1])
+    rng = np.random.default_rng(7)
+    acts = rng.uniform(-1, 1, (40, H, 13)).astype(np.float32)
+    hist = (0.1 * rng.standard_normal((16, FULL.dim + 13))).astype(np.float32)
+    for i in range(4):
+        state = rng.standard_normal(FULL.dim).astype(np.float32)
+        if i == 3:
+            hist = (0.1 * rng.standard_normal((16, FULL.dim + 13))).astype(np.float32)
+        acts[:] = rng.uniform(-1, 1, acts.shape)
+        binds.clear()
+        np.testing.assert_array_equal(p.imagine(state, hist, acts), whole.imagine(state, hist, acts))
+        if i:
+            assert binds == []  # the state, the token, the actions and the output: all bound already
+    p.close()
