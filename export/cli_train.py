@@ -15,7 +15,7 @@ from aquawam_edge.cli_args import (count, fraction, nonnegative_float, positive_
 from aquawam_edge.errors import AquawamError
 from export.dataset import EpisodeSet
 from export.models import ESTIMATOR_TARGETS
-from export.train import ESTIMATOR_THRUSTERS, TOKEN_READS, TrainConfig, save_checkpoint, train_all
+from export.train import ESTIMATOR_THRUSTERS, TOKEN_READS, TRAIN_PRECISIONS, TrainConfig, save_checkpoint, train_all
 
 SCALES = (L.VEHICLE.dim, L.FULL.dim)
 
@@ -75,6 +75,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--full-token-reads", choices=TOKEN_READS, default=d.full_token_reads,
                         help="what the 35-dim predictor's disturbance token reads of its history: all (every "
                              "channel, the paper's) or vehicle (the vehicle block and the commands, as at 19 dims)")
+    parser.add_argument("--precision", choices=TRAIN_PRECISIONS, default=d.precision,
+                        help="the training's forward arithmetic: float32, or bfloat16 (torch's CPU autocast; "
+                             "fast where the CPU has bfloat16 instructions, slow where it has not; the weights "
+                             "and the exported networks stay float32)")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -87,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
                           outcome_steps=args.outcome_steps, teach_token=args.teach_token,
                           estimator_target=args.estimator_target, estimator_thrusters=args.estimator_thrusters,
                           grasp_share=args.grasp_share, full_velocity_weight=args.full_velocity_weight,
-                          full_token_reads=args.full_token_reads, progress=not args.no_progress)
+                          full_token_reads=args.full_token_reads, precision=args.precision,
+                          progress=not args.no_progress)
     except ValueError as exc:  # TrainConfig's own checks, for callers that build args by hand
         raise SystemExit(f"aquawam train: {exc}") from None
     # where the results go, and everything that can be wrong with the data, before the first step is trained

@@ -27,7 +27,7 @@ from pathlib import Path
 from aquawam_edge.cli import main as aquawam
 from aquawam_edge.cli_args import nonnegative_float, positive_float, share
 from export.dataset import read_settings
-from export.train import ESTIMATOR_THRUSTERS, TOKEN_READS
+from export.train import ESTIMATOR_THRUSTERS, TOKEN_READS, TRAIN_PRECISIONS, bfloat16_is_fast
 
 #: The shipped recipe: optimiser steps per network at batch 64, paper widths (384 / 96); sized so
 #: that collect + train + export fit in 60 minutes on the shared 2-core machine, the two scales'
@@ -48,7 +48,7 @@ RECIPE = {"steps": 1500, "estimator_steps": 1500, "outcome_steps": 1500, "batch_
 #: The options of ``aquawam train`` that ``main`` passes to both trainings, each with the value at
 #: which it is left out of the argv (untaught, no share, every channel alike); None: passed as given.
 PASSED = {"teach_token": 0.0, "estimator_thrusters": None, "grasp_share": 0.0, "full_velocity_weight": 1.0,
-          "full_token_reads": "all"}
+          "full_token_reads": "all", "precision": "float32"}
 #: Blind flights of the first bundle that the shipped one is trained on as well (``--blind``;
 #: models/README.md "Blind flights").
 BLIND_FLIGHTS = 120
@@ -87,6 +87,12 @@ def make_bundle(out: Path, data: Path, work: Path, workers: int, threads: int, f
     collection's ``--top-share`` (export.play.BodyOU's full-thrust regime; 0 by default)."""
     play = ["--top-share", str(top_share)] if top_share else []
     recipe = dict(RECIPE if recipe is None else recipe)
+    if recipe.get("precision") == "bfloat16" and not bfloat16_is_fast():
+        # emulated, bfloat16 trains slower than float32: the recipe's steps in float32 instead (the
+        # timing file records the recipe as run)
+        print("make_bundle: this CPU has no bfloat16 instructions (AVX-512 BF16 or AMX): both trainings run in "
+              "float32, about 2.6 times as long as in bfloat16", flush=True)
+        del recipe["precision"]
     if fresh and data.exists():
         shutil.rmtree(data)
     timings: dict = {}
@@ -171,6 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--full-token-reads", choices=TOKEN_READS, default=None,
                    help="what the 35-dim predictor's token reads of its history in both trainings: all (the "
                         "shipped recipe) or vehicle (aquawam train --full-token-reads)")
+    p.add_argument("--precision", choices=TRAIN_PRECISIONS, default=None,
+                   help="the forward arithmetic of both trainings: float32, or bfloat16 (aquawam train "
+                        "--precision; fast only on a CPU with bfloat16 instructions)")
     p.add_argument("--top-share", type=nonnegative_float, default=0.0,
                    help="the collection's share of OU regimes at full thrust along an axis (default 0)")
     a = p.parse_args(argv)

@@ -5,6 +5,7 @@ its baselines (constant velocity, nominal network alone, least-squares Fossen-fo
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import math
@@ -51,7 +52,11 @@ class TrainConfig:
     have there); 1: every channel alike; full_token_reads: what the 35-dim predictor's disturbance
     token reads of its history, "all" (every channel, the paper's) or "vehicle" (the vehicle block's
     19 channels and the commands: the arm's and the object's columns of E_φ's first layer held at
-    zero, ``vehicle_only_token``; the graph and the contract unchanged)."""
+    zero, ``vehicle_only_token``; the graph and the contract unchanged); precision: the arithmetic
+    of the training's forward passes, "float32" or "bfloat16" (torch's CPU autocast: matrix products,
+    the GRU and the MLPs' layers in bfloat16 where the CPU has the instructions for it (AVX-512 BF16,
+    AMX), the weights, the optimiser, the loss's reduction and every report in float32; the
+    exported networks are float32 either way, ``TRAIN_PRECISIONS``)."""
 
     steps: int = 3000
     batch_size: int = 64
@@ -76,6 +81,7 @@ class TrainConfig:
     grasp_share: float = 0.0
     full_velocity_weight: float = 1.0
     full_token_reads: str = "all"
+    precision: str = "float32"
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -93,6 +99,8 @@ class TrainConfig:
             raise ValueError(f"grasp_share must be in [0, 1), got {self.grasp_share}")
         if self.full_token_reads not in TOKEN_READS:
             raise ValueError(f"full_token_reads must be one of {TOKEN_READS}, got {self.full_token_reads!r}")
+        if self.precision not in TRAIN_PRECISIONS:
+            raise ValueError(f"precision must be one of {TRAIN_PRECISIONS}, got {self.precision!r}")
         if self.estimator_thrusters not in ESTIMATOR_THRUSTERS:
             raise ValueError(f"estimator_thrusters must be one of {ESTIMATOR_THRUSTERS}, got {self.estimator_thrusters!r}")
 
@@ -128,6 +136,26 @@ def multistep_loss(model: Predictor, w: Windows, residual: bool = True,
     return sq.mean()
 
 
+#: TrainConfig.precision: the arithmetic of the training's forward passes.
+TRAIN_PRECISIONS = ("float32", "bfloat16")
+
+
+def forward_precision(precision: str):
+    """The context a training step's forward pass runs in: torch's CPU autocast to bfloat16 for
+    "bfloat16" (the backward pass follows the same casts), nothing for "float32"."""
+    if precision == "bfloat16":
+        return torch.autocast("cpu", dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def bfloat16_is_fast() -> bool:
+    """Whether this CPU multiplies bfloat16 matrices in hardware (AVX-512 BF16 or AMX tiles), where
+    "bfloat16" trains about 2.6 times as fast as float32 (models/README "Training in bfloat16");
+    without them torch emulates it, slower than float32."""
+    probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
+
+
 def _optimiser(module: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
     return torch.optim.AdamW(module.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
 
@@ -146,7 +174,8 @@ def _fit(module: nn.Module, n: int, loss_fn: Callable[[np.ndarray, int], torch.T
         if check is not None and step % cfg.verify_every == 0:
             check()
         idx = rng.integers(0, n, size=min(cfg.batch_size, n))
-        loss = loss_fn(idx, step)
+        with forward_precision(cfg.precision):
+            loss = loss_fn(idx, step)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(module.parameters(), cfg.grad_clip)

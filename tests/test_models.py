@@ -506,3 +506,22 @@ def test_a_vehicle_only_token_reads_neither_the_arm_nor_the_object():
     assert T.train_predictor(es, 19, cfg)[1] == T.train_predictor(es, 19, _cfg())[1]
     with pytest.raises(ValueError, match="full_token_reads"):
         _cfg(full_token_reads="arm")
+
+
+def test_a_bfloat16_training_learns_and_leaves_float32_networks():
+    """TrainConfig.precision "bfloat16": the forward passes run under torch's CPU autocast. The loss
+    falls, every weight stays float32 (the exported graphs' type), and the network differs from the
+    float32 training's; "float32" trains as before, bit for bit; other values are refused."""
+    es = synthetic_episodes(4, 80, 19, seed=3)
+    m, losses = T.train_predictor(es, 19, _cfg(precision="bfloat16"))
+    assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:5])
+    assert {p.dtype for p in m.parameters()} == {torch.float32}
+    plain, plain_losses = T.train_predictor(es, 19, _cfg())
+    assert losses != plain_losses
+    assert T.train_predictor(es, 19, _cfg(precision="float32"))[1] == plain_losses
+    with T.forward_precision("bfloat16"):
+        assert torch.get_autocast_dtype("cpu") == torch.bfloat16 and torch.is_autocast_enabled("cpu")
+    with T.forward_precision("float32"):
+        assert not torch.is_autocast_enabled("cpu")
+    with pytest.raises(ValueError, match="precision"):
+        _cfg(precision="float16")
