@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 from aquawam_edge.cli import main as aquawam
-from aquawam_edge.cli_args import nonnegative_float, positive_float, share
+from aquawam_edge.cli_args import nonnegative_float, positive_float, positive_int, share
 from export.dataset import read_settings
 from export.train import ESTIMATOR_THRUSTERS, TOKEN_READS, TRAIN_PRECISIONS, bfloat16_is_fast
 
@@ -45,6 +45,11 @@ from export.train import ESTIMATOR_THRUSTERS, TOKEN_READS, TRAIN_PRECISIONS, bfl
 RECIPE = {"steps": 1500, "estimator_steps": 1500, "outcome_steps": 1500, "batch_size": 64, "width": 384,
           "token_dim": 96, "teach_token": 1.0, "estimator_target": "through_water", "grasp_share": 1.0 / 3.0,
           "full_velocity_weight": 3.0}
+#: The most predictor steps a training asked for in bfloat16 runs where the CPU has no bfloat16
+#: instructions (torch emulates bfloat16 there, slower than float32): it runs in float32 at the
+#: recipe's steps, which fit the hour of issue 4 on the hosts they were measured on (models/README
+#: "Regenerate", "Training in bfloat16").
+FLOAT32_STEPS = RECIPE["steps"]
 #: The options of ``aquawam train`` that ``main`` passes to both trainings, each with the value at
 #: which it is left out of the argv (untaught, no share, every channel alike); None: passed as given.
 PASSED = {"teach_token": 0.0, "estimator_thrusters": None, "grasp_share": 0.0, "full_velocity_weight": 1.0,
@@ -88,11 +93,13 @@ def make_bundle(out: Path, data: Path, work: Path, workers: int, threads: int, f
     play = ["--top-share", str(top_share)] if top_share else []
     recipe = dict(RECIPE if recipe is None else recipe)
     if recipe.get("precision") == "bfloat16" and not bfloat16_is_fast():
-        # emulated, bfloat16 trains slower than float32: the recipe's steps in float32 instead (the
-        # timing file records the recipe as run)
-        print("make_bundle: this CPU has no bfloat16 instructions (AVX-512 BF16 or AMX): both trainings run in "
-              "float32, about 2.6 times as long as in bfloat16", flush=True)
+        # emulated, bfloat16 trains slower than float32: float32 at the steps that fit the hour there
+        # (the timing file records the recipe as run)
+        steps = min(recipe.get("steps", FLOAT32_STEPS), FLOAT32_STEPS)
+        print(f"make_bundle: this CPU has no bfloat16 instructions (AVX-512 BF16 or AMX): both trainings run in "
+              f"float32, the predictors {steps} steps instead of {recipe.get('steps')} (FLOAT32_STEPS)", flush=True)
         del recipe["precision"]
+        recipe["steps"] = steps
     if fresh and data.exists():
         shutil.rmtree(data)
     timings: dict = {}
@@ -177,6 +184,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--full-token-reads", choices=TOKEN_READS, default=None,
                    help="what the 35-dim predictor's token reads of its history in both trainings: all (the "
                         "shipped recipe) or vehicle (aquawam train --full-token-reads)")
+    p.add_argument("--steps", type=positive_int, default=None,
+                   help=f"the predictors' steps in both trainings (default {RECIPE['steps']}, the recipe's)")
     p.add_argument("--precision", choices=TRAIN_PRECISIONS, default=None,
                    help="the forward arithmetic of both trainings: float32, or bfloat16 (aquawam train "
                         "--precision; fast only on a CPU with bfloat16 instructions)")
@@ -188,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(s["timings_s"], indent=1))
         return 0
     recipe = dict(RECIPE)
+    if a.steps is not None:
+        recipe["steps"] = a.steps
     for name, neutral in PASSED.items():
         if getattr(a, name) is not None:
             recipe[name] = getattr(a, name)

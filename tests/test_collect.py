@@ -418,7 +418,8 @@ def test_make_bundle_passes_the_share_the_velocity_weight_and_the_token_reads_to
 
 def test_make_bundle_passes_the_training_precision_to_both_trainings(monkeypatch, tmp_path):
     """`python -m export.make_bundle --precision bfloat16` gives both trainings `aquawam train --precision
-    bfloat16`; `--precision float32` leaves the option out of the argv (the recipe as before it)."""
+    bfloat16`; `--precision float32` leaves the option out of the argv (the recipe as before it);
+    `--steps N` sets the predictors' steps of both, the recipe's other options kept."""
     import argparse
 
     import export.make_bundle as M
@@ -439,11 +440,17 @@ def test_make_bundle_passes_the_training_precision_to_both_trainings(monkeypatch
     assert len(trains) == 2 and all(parser.parse_args(a[1:]).precision == "bfloat16" for a in trains)
     plain = M._train_argv(tmp_path, tmp_path / "w", tmp_path / "r.json", seen[1], 1)
     assert "--precision" not in plain and parser.parse_args(plain[1:]).precision == "float32"
+    M.main(["--steps", "6000", "--precision", "bfloat16", "--out", str(tmp_path / "b")])
+    M.main(["--out", str(tmp_path / "b")])
+    assert seen[2] == {**M.RECIPE, "steps": 6000, "precision": "bfloat16"} and seen[3] == M.RECIPE
+    with pytest.raises(SystemExit):
+        M.main(["--steps", "0", "--out", str(tmp_path / "b")])
 
 
 def test_make_bundle_trains_in_float32_where_the_cpu_has_no_bfloat16(monkeypatch, tmp_path, capsys):
     """A recipe in bfloat16 on a CPU without bfloat16 instructions (emulated, slower than float32)
-    trains both stages in float32 and says so; the timing file's recipe is the one that ran."""
+    trains both stages in float32 at FLOAT32_STEPS and says so; the timing file's recipe is the one
+    that ran."""
     import export.make_bundle as M
 
     stages = []
@@ -451,13 +458,15 @@ def test_make_bundle_trains_in_float32_where_the_cpu_has_no_bfloat16(monkeypatch
     monkeypatch.setattr(M, "bfloat16_is_fast", lambda: False)
     (tmp_path / "b").mkdir()
     info = M.make_bundle(tmp_path / "b", tmp_path / "d", tmp_path / "w", 2, 1, False, 3,
-                         {**M.RECIPE, "precision": "bfloat16"})
+                         {**M.RECIPE, "steps": 6000, "precision": "bfloat16"})
     trains = [a for a in stages if a[0] == "train"]
     assert len(trains) == 2 and not any("--precision" in a for a in trains)
+    assert all(a[a.index("--steps") + 1] == str(M.FLOAT32_STEPS) for a in trains) and M.FLOAT32_STEPS < 6000
     assert "precision" not in info["recipe"] and "no bfloat16 instructions" in capsys.readouterr().out
     monkeypatch.setattr(M, "bfloat16_is_fast", lambda: True)
     stages.clear()
     info = M.make_bundle(tmp_path / "b", tmp_path / "d", tmp_path / "w", 2, 1, False, 3,
-                         {**M.RECIPE, "precision": "bfloat16"})
+                         {**M.RECIPE, "steps": 6000, "precision": "bfloat16"})
     trains = [a for a in stages if a[0] == "train"]
     assert all(a[a.index("--precision") + 1] == "bfloat16" for a in trains) and info["recipe"]["precision"] == "bfloat16"
+    assert all(a[a.index("--steps") + 1] == "6000" for a in trains)
