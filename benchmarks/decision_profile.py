@@ -23,15 +23,14 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from aquawam_edge.atomic import atomic_write_text
 from aquawam_edge.cli_args import count, nonnegative_float, positive_int
+from benchmarks.machine import write_results
 
 #: (piece, where, attribute): ``where`` names an object of :func:`_targets`.
 PIECES = (
@@ -193,9 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     res = measure(given_or_shipped_bundle(args.bundle), args.runs, args.warmup, args.gap_ms / 1e3,
                   pin=not args.no_pin, ahead=not args.no_token_ahead)
     print(table(res))
-    if args.json:
-        atomic_write_text(args.json, json.dumps(res, indent=2))
-        print(f"wrote {args.json}")
+    write_results(args.json, res)
     return 0
 
 

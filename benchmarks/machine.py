@@ -3,6 +3,7 @@ and the predictor's FLOPs counted from its weight shapes."""
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import time
@@ -150,3 +151,14 @@ def predictor_flops(path: Path, batch: int, calls: int) -> dict[str, float] | No
         if name in shapes:
             token += 2.0 * shapes[name][0] * shapes[name][1]
     return {"per_candidate": per_candidate, "token": token, "total": per_candidate + token}
+
+
+def write_results(path: Path | None, results: dict) -> None:
+    """A benchmark's results as JSON at ``path`` (written atomically), and a line that says so;
+    nothing when ``path`` is None (no ``--json``)."""
+    if path is None:
+        return
+    from aquawam_edge.atomic import atomic_write_text
+
+    atomic_write_text(path, json.dumps(results, indent=2))
+    print(f"wrote {path}")

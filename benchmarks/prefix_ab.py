@@ -23,15 +23,14 @@ decision worker does the tick before a decision, DecisionWorker.ahead), so its d
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from aquawam_edge.atomic import atomic_write_text
 from aquawam_edge.cli_args import count, positive_int
+from benchmarks.machine import write_results
 
 
 LEVERS = ("prefix", "ahead")
@@ -100,9 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.lever}: tokens (whole / from the prepared rows / of those, computed before their decision): "
           f"with {with_['whole']} / {with_['rest']} / {with_['ahead']}, "
           f"without {without['whole']} / {without['rest']} / {without['ahead']}")
-    if args.json:
-        atomic_write_text(args.json, json.dumps(res, indent=2))
-        print(f"wrote {args.json}")
+    write_results(args.json, res)
     return 0
 
 

@@ -14,15 +14,14 @@ step of each, their ratio and whether torch sees bfloat16 instructions on this C
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from aquawam_edge.atomic import atomic_write_text
 from aquawam_edge.cli_args import count, positive_int
+from benchmarks.machine import write_results
 
 
 def step_function(precision: str, scale: int, batch: int, width: int, token_dim: int, seed: int = 0):
@@ -107,9 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     res = measure(a.scale, a.batch, a.width, a.token_dim, a.threads, a.steps, a.warmup)
     print(table(res))
-    if a.json:
-        atomic_write_text(a.json, json.dumps(res, indent=2))
-        print(f"wrote {a.json}")
+    write_results(a.json, res)
     return 0
 
 
