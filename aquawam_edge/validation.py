@@ -73,19 +73,16 @@ class InputCheck:
         self.required = [[~(_DVL | _OBJ), ~_DVL], [~_OBJ, np.ones(S_FULL, bool)]]
         self.hist_required = ~(_DVL | _OBJ)
 
-    def _in_range(self, x: np.ndarray, required: np.ndarray, ok: np.ndarray | None = None) -> bool:
-        """Every ``required`` channel finite, every finite value within its range. ``ok``: x's
-        within-range mask, when the caller has it (a value within its finite range is finite)."""
-        if ok is None:
-            with np.errstate(invalid="ignore"):
-                ok = (x >= self.low) & (x <= self.high)
+    def _within(self, x: np.ndarray) -> np.ndarray:
+        """x's values within their ranges (the ranges are finite: NaN and ±inf are not within)."""
+        return (x >= self.low) & (x <= self.high)
+
+    def _in_range(self, x: np.ndarray, required: np.ndarray, within: np.ndarray) -> bool:
+        """Every ``required`` channel finite, every finite value within its range (``within``: _within(x))."""
         finite = np.isfinite(x)
         if not finite[..., required].all():
             return False
-        return bool((ok | ~finite).all())
-
-    def _within(self, x: np.ndarray) -> np.ndarray:
-        return (x >= self.low) & (x <= self.high)
+        return bool((within | ~finite).all())
 
     def state(self, state: np.ndarray, dvl_valid: bool, object_visible: bool) -> bool:
         ok = self._within(state)
