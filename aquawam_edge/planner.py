@@ -76,6 +76,10 @@ class PlannerConfig:
     #: with the jaws aligned: |heading error| below close_yaw_rad (the law's 0.2 rad) when known.
     close_rest_m_s: float = 0.01
     close_yaw_rad: float = 0.2
+    #: ...and with the hull level: max(|roll|, |pitch|) now below close_tilt_rad. Jaws pressed onto an
+    #: object tilt the hull (PulseConfig.press_tilt_rad), and a closure at a tilt may not hold
+    #: (models/README "Training in bfloat16": a 28° closure the outcome head gave p 1.00).
+    close_tilt_rad: float = 0.15
     #: The predicted offset at the closing step must lie within this fraction of the window (room for
     #: the predictor's own millimetres), and the measured offset now within the whole window.
     close_margin: float = 0.75
@@ -123,7 +127,8 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if not 0 < self.reach_radius_m or not 0 < self.grasp_p <= 1 or not 0 <= self.alpha_floor <= 1 \
                 or self.blind_speed_max_m_s <= 0 or self.attitude_limit_rad <= 0 or not self.current_tau_s > 0 \
-                or not self.current_settle_s >= 0 or not self.blind_face_water_m_s >= 0:
+                or not self.current_settle_s >= 0 or not self.blind_face_water_m_s >= 0 \
+                or not self.close_tilt_rad > 0:
             raise ValueError(f"invalid planner settings: {self}")
 
 
@@ -605,7 +610,7 @@ class Planner:
             track_static_object(st[fo.object_pos], st[fo.object_rot], st[fo.velocity], st[fo.angular_rate],
                                 f[:, :, fo.velocity], f[:, :, fo.angular_rate], self._lever, self._r_bg,
                                 None, f[:, :, fo.object_rot])
-        if not self._gripper(command, level, yaw_cmd, yaw_err):
+        if not self._gripper(command, level, yaw_cmd, yaw_err, tilt_rad):
             return None
         if c.pulse.n_trims:
             self._trim_ready = False
@@ -658,12 +663,12 @@ class Planner:
         return True
 
     def _gripper(self, command: np.ndarray, level: np.ndarray, yaw_cmd: float = 0.0,
-                 yaw_err: float | None = None) -> bool:
+                 yaw_err: float | None = None, tilt_rad: float = 0.0) -> bool:
         """Close when p(hold | ŝ*_{t+k}) ≥ 0.7 for an executed step k; a closed gripper stays closed.
 
         The outcome head is asked only when some executed step passes the cheap geometric checks
-        (window, rest, alignment): most pulse decisions are still closing in and need no network
-        call. It is then asked on all K steps, so its numbers do not depend on which passed.
+        (window, rest, alignment) and the hull is level now (PlannerConfig.close_tilt_rad): most
+        pulse decisions are still closing in and need no network call. It is then asked on all K steps, so its numbers do not depend on which passed.
         False when it answered with something other than K probabilities in [0, 1] (a bad network
         output: the decision is rejected, as for the predictor's)."""
         g = JOINT_TARGETS.start
@@ -681,6 +686,8 @@ class Planner:
         if not (abs(now[0]) < wx and abs(now[1]) < wy and np.linalg.norm(now) < wd):
             return True
         if yaw_err is not None and not abs(yaw_err) < self.config.close_yaw_rad:
+            return True
+        if not tilt_rad < self.config.close_tilt_rad:
             return True
         off = self._future[:K, FULL.object_pos].astype(np.float64)
         inside = (np.abs(off[:, 0]) < m * wx) & (np.abs(off[:, 1]) < m * wy) & (np.linalg.norm(off, axis=1) < wd)

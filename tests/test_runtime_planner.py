@@ -111,6 +111,23 @@ def test_the_outcome_head_is_asked_only_when_a_step_can_close():
     assert near.outcome.calls == 1 and d.p_hold == pytest.approx(0.9) and d.close_gripper
 
 
+def test_a_tilted_hull_does_not_close_the_gripper():
+    """PlannerConfig.close_tilt_rad: jaws pressed onto an object tilt the hull, and a closure at a tilt
+    may not hold, so the gripper closes only with max(|roll|, |pitch|) below it (the outcome head is
+    not asked beyond); level, the same decision closes."""
+    for pitch, closes in ((0.0, True), (0.14, True), (0.16, False), (-0.3, False)):
+        p, w = _make(object_world((0.0, 0.0, 0.012)))
+        p.outcome = _CountingOutcome()
+        obs = replace(w.observe(object_visible=True), attitude_rad=np.array([0.0, pitch, 0.0]))
+        d = p.decide(obs)
+        assert d.mode == "pulse" and d.close_gripper == closes and p.outcome.calls == int(closes), pitch
+    p, w = _make(object_world((0.0, 0.0, 0.012)), close_tilt_rad=np.inf)
+    d = p.decide(replace(w.observe(object_visible=True), attitude_rad=np.array([0.3, 0.0, 0.0])))
+    assert d.close_gripper  # the gate off: the outcome head decides alone, as before session 39
+    with pytest.raises(ValueError, match="planner settings"):
+        PlannerConfig(close_tilt_rad=0.0)
+
+
 def test_blind_on_a_new_goal_the_trusted_decision_becomes_the_reference():
     """A known goal change makes trust immediate; the decisions after it are bounded by that
     decision's plan (made for the new goal), not by the last DVL plan (made for the old one)."""
