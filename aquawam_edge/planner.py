@@ -668,7 +668,8 @@ class Planner:
 
         The outcome head is asked only when some executed step passes the cheap geometric checks
         (window, rest, alignment) and the hull is level now (PlannerConfig.close_tilt_rad): most
-        pulse decisions are still closing in and need no network call. It is then asked on all K steps, so its numbers do not depend on which passed.
+        pulse decisions are still closing in and need no network call. It is then asked on all K
+        steps, so its numbers do not depend on which passed.
         False when it answered with something other than K probabilities in [0, 1] (a bad network
         output: the decision is rejected, as for the predictor's)."""
         g = JOINT_TARGETS.start

@@ -3,12 +3,13 @@
     .venv/bin/python -m benchmarks.train_step [--scale 19] [--batch 64] [--width 384] [--token-dim 96]
         [--threads 1] [--steps 12] [--warmup 3] [--json PATH]
 
-One step as ``export.train.train_predictor`` takes it: the token, the multi-step loss through the four
-chained calls with and without f_res (the recipe's nominal weight), backward, clipping and AdamW, on a
-random minibatch of the recipe's size; each precision on its own freshly seeded network, the two
-alternating in blocks so that the host's drift falls on both. It prints the median milliseconds per
-step of each, their ratio and whether torch sees bfloat16 instructions on this CPU
-(export.train.bfloat16_is_fast); with ``--json`` it writes the same.
+One step as ``export.train.train_predictor`` takes it (``predictor_loss`` and ``optimiser_step``): the
+multi-step loss through the four chained calls with f_res and, at the nominal weight, without it,
+backward, clipping and AdamW, on a minibatch of the recipe's size drawn from synthetic episodes'
+windows (the token's teaching head, a linear layer on the token, left out); each precision on its
+own freshly seeded network, the two alternating in blocks so that the host's drift falls on both. It
+prints the median milliseconds per step of each, their ratio and whether torch sees bfloat16
+instructions on this CPU (export.train.bfloat16_is_fast); with ``--json`` it writes the same.
 """
 
 from __future__ import annotations
@@ -25,35 +26,30 @@ from benchmarks.machine import write_results
 
 
 def step_function(precision: str, scale: int, batch: int, width: int, token_dim: int, seed: int = 0):
-    """(step, model): a function that runs one training step of a fresh predictor at ``precision``, and
+    """(step, model): a function that runs one training step of a fresh predictor at ``precision``
+    (export.train's own loss and optimiser step, on a minibatch of synthetic episodes' windows), and
     that predictor."""
     import torch
-    from torch import nn
 
-    from aquawam_edge import layout as L
+    from export.dataset import NormStats, make_windows, synthetic_episodes
     from export.models import Predictor, PredictorConfig
-    from export.train import forward_precision
+    from export.train import TrainConfig, _optimiser, forward_precision, optimiser_step, predictor_loss
 
+    cfg = TrainConfig(batch_size=batch, width=width, token_dim=token_dim, precision=precision, seed=seed)
+    episodes = synthetic_episodes(max(2, batch // 40 + 1), 120, scale, seed=seed)
+    windows = make_windows(episodes)
+    minibatch = windows.take(np.random.default_rng(seed).integers(0, len(windows), batch))
     torch.manual_seed(seed)
     model = Predictor(PredictorConfig(state_dim=scale, width=width, token_dim=token_dim))
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
-    g = torch.Generator().manual_seed(seed)
-    state = torch.randn(batch, scale, generator=g)
-    history = torch.randn(batch, L.HISTORY, scale + L.COMMAND_DIM, generator=g)
-    actions = torch.rand(batch, L.H, L.COMMAND_DIM, generator=g) * 2 - 1
-    future = torch.randn(batch, L.H, scale, generator=g)
+    model.set_normalization(NormStats.from_episodes(episodes))
+    opt = _optimiser(model, cfg)
+    weight = cfg.velocity_weight_for(scale)
     model.train()
 
     def step() -> None:
         with forward_precision(precision):
-            token = model.encode(history)
-            full = ((model.imagine(state, history, actions, token=token) - future) ** 2).mean()
-            nominal = ((model.imagine(state, history, actions, residual=False) - future) ** 2).mean()
-            loss = full + 0.5 * nominal
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
+            loss = predictor_loss(model, minibatch, cfg, weight)
+        optimiser_step(model, opt, loss, cfg.grad_clip)
 
     return step, model
 

@@ -160,6 +160,29 @@ def _optimiser(module: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
     return torch.optim.AdamW(module.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
 
 
+def optimiser_step(module: nn.Module, opt: torch.optim.Optimizer, loss: torch.Tensor, grad_clip: float) -> None:
+    """One step on ``loss``: its gradients, clipped to ``grad_clip`` in norm, applied by ``opt``."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    nn.utils.clip_grad_norm_(module.parameters(), grad_clip)
+    opt.step()
+
+
+def predictor_loss(model: Predictor, b: Windows, cfg: TrainConfig, velocity_weight: float,
+                   teacher: "TokenTeacher | None" = None, nominal_only: bool = False) -> torch.Tensor:
+    """The predictor's training loss on the minibatch ``b``: the multi-step loss with f_res, plus
+    cfg.nominal_weight × the nominal network's own (``nominal_only``, the warm-up: that one alone),
+    plus cfg.teach_token × the token's teaching loss when ``teacher`` is given."""
+    token = model.encode(_t(b.history)) if teacher is not None else None
+    taught = cfg.teach_token * teacher.loss(token, b.disturbance) if teacher is not None else 0.0
+    if nominal_only:
+        return multistep_loss(model, b, residual=False, velocity_weight=velocity_weight) + taught
+    full = multistep_loss(model, b, token=token, velocity_weight=velocity_weight)
+    if cfg.nominal_weight:
+        full = full + cfg.nominal_weight * multistep_loss(model, b, residual=False, velocity_weight=velocity_weight)
+    return full + taught
+
+
 def _fit(module: nn.Module, n: int, loss_fn: Callable[[np.ndarray, int], torch.Tensor], cfg: TrainConfig,
          steps: int, what: str, check: Callable[[], None] | None) -> list[float]:
     """The shared loop: seeded minibatches of ``n`` samples, clipping, a cosine schedule, a
@@ -176,10 +199,7 @@ def _fit(module: nn.Module, n: int, loss_fn: Callable[[np.ndarray, int], torch.T
         idx = rng.integers(0, n, size=min(cfg.batch_size, n))
         with forward_precision(cfg.precision):
             loss = loss_fn(idx, step)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        nn.utils.clip_grad_norm_(module.parameters(), cfg.grad_clip)
-        opt.step()
+        optimiser_step(module, opt, loss, cfg.grad_clip)
         sched.step()
         losses.append(loss.item())
         if step % 20 == 0:
@@ -302,15 +322,7 @@ def train_predictor(train: EpisodeSet, state_dim: int, cfg: TrainConfig,
     vw = cfg.velocity_weight_for(state_dim)
 
     def loss(idx, step):
-        b = w.take(pooled(idx, pool, len(w)))
-        token = model.encode(_t(b.history)) if teacher is not None else None
-        taught = cfg.teach_token * teacher.loss(token, b.disturbance) if teacher is not None else 0.0
-        if step < warm:
-            return multistep_loss(model, b, residual=False, velocity_weight=vw) + taught
-        full = multistep_loss(model, b, token=token, velocity_weight=vw)
-        if cfg.nominal_weight:
-            full = full + cfg.nominal_weight * multistep_loss(model, b, residual=False, velocity_weight=vw)
-        return full + taught
+        return predictor_loss(model, w.take(pooled(idx, pool, len(w))), cfg, vw, teacher, nominal_only=step < warm)
 
     losses = _fit(module, len(w), loss, cfg, cfg.steps, f"predictor {state_dim}", check)
     if masked is not None:
