@@ -150,7 +150,7 @@ def forward_precision(precision: str):
 
 def bfloat16_is_fast() -> bool:
     """Whether this CPU multiplies bfloat16 matrices in hardware (AVX-512 BF16 or AMX tiles), where
-    "bfloat16" trains about 2.6 times as fast as float32 (models/README "Training in bfloat16");
+    "bfloat16" trains about twice as fast as float32 (models/README "Training in bfloat16");
     without them torch emulates it, slower than float32."""
     probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
     return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
